@@ -1,0 +1,60 @@
+"""The ``svs`` console script. Each subcommand lives in its own module under
+``svs_model.cli`` and imports its heavy dependencies (torch, rerun, viser) inside the
+command body, so ``svs --help`` stays fast."""
+
+from __future__ import annotations
+
+import importlib
+import sys
+
+import typer
+
+from svs_model.errors import SVSError
+
+app = typer.Typer(
+    name="svs",
+    help="Single View Stereo Matching: synthesise a right view, then match stereo.",
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+)
+
+# (command name, module under svs_model.cli, function name)
+COMMANDS = [
+    ("synth", "synth", "synth"),
+    ("eval-depth", "evaluate", "eval_depth"),
+    ("eval-stereo", "evaluate", "eval_stereo"),
+    ("predict", "predict", "predict"),
+    ("eval", "eval_model", "eval_model"),
+    ("train", "train", "train"),
+    ("reproduce", "reproduce", "reproduce"),
+    ("log", "viz", "log"),
+    ("view", "viz", "view"),
+    ("export", "viz", "export"),
+    ("demo", "viz", "demo"),
+]
+
+for _name, _module, _func in COMMANDS:
+    try:
+        _mod = importlib.import_module(f"svs_model.cli.{_module}")
+    except ModuleNotFoundError as _e:  # a command whose module is not built yet
+        if _e.name != f"svs_model.cli.{_module}":
+            raise
+        continue
+    app.command(_name)(getattr(_mod, _func))
+
+
+def main() -> None:
+    """Entry point: user-facing errors become one line on stderr and exit code 2."""
+    try:
+        app()
+    except SVSError as e:
+        print(f"error: {e}", file=sys.stderr)
+        sys.exit(2)
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        sys.exit(130)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,107 @@
+"""Model configurations as frozen dataclasses with named presets (``paper``, ``tiny``)."""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+
+from svs_model.errors import SVSError
+
+
+@dataclass(frozen=True)
+class VSNConfig:
+    """View synthesis network (Deep3D-style, SVS variant; SPEC section 2).
+
+    width, height: input size (multiples of 32). num_disparities: D (channels 0..D-1 px).
+    vgg_channels: output channels of the five VGG16 blocks (paper: 64, 128, 256, 512, 512).
+    branch_channels: channels of each tap branch and of the head (paper: 128).
+    top: ``"fc"`` (the paper's fc branch on pool5, tied to the input size) or ``"conv"``
+        (two 3x3 convs, any input size).
+    fc_channels: hidden width of the fc branch (paper: 4096).
+    batchnorm: BatchNorm (eps 1e-3) in the pool1..pool4 branches (the authors' first stage).
+    padding: selection-layer padding past the right edge, ``"zeros"`` or ``"border"``.
+    """
+
+    width: int = 640
+    height: int = 192
+    num_disparities: int = 65
+    vgg_channels: tuple[int, int, int, int, int] = (64, 128, 256, 512, 512)
+    branch_channels: int = 128
+    top: str = "fc"
+    fc_channels: int = 4096
+    batchnorm: bool = False
+    padding: str = "zeros"
+
+
+@dataclass(frozen=True)
+class SMNConfig:
+    """Stereo matching network (DispNetC extended to DispFullNet; SPEC section 3).
+
+    encoder_channels: conv1, conv2, conv3, conv4, conv5, conv6 outputs
+        (paper: 64, 128, 256, 512, 512, 1024).
+    redir_channels: conv_redir output (paper: 64).
+    decoder_channels: upconv outputs at levels 5..0 (paper: 512, 256, 128, 64, 32, 16).
+    max_displacement: correlation range in conv2 pixels (paper: 40).
+    symmetric: displacements -max..max (the authors') or 0..max.
+    full_resolution: add level 0 (DispFullNet); False gives DispNetC (stops at 1/2).
+    """
+
+    encoder_channels: tuple[int, ...] = (64, 128, 256, 512, 512, 1024)
+    redir_channels: int = 64
+    decoder_channels: tuple[int, ...] = (512, 256, 128, 64, 32, 16)
+    max_displacement: int = 40
+    symmetric: bool = True
+    full_resolution: bool = True
+
+
+@dataclass(frozen=True)
+class SVSConfig:
+    """The whole pipeline: the SMN runs at ``smn_scale`` times the VSN size."""
+
+    preset: str
+    vsn: VSNConfig = field(default_factory=VSNConfig)
+    smn: SMNConfig = field(default_factory=SMNConfig)
+    smn_scale: int = 2
+
+    @property
+    def vsn_size_wh(self) -> tuple[int, int]:
+        return self.vsn.width, self.vsn.height
+
+    @property
+    def smn_size_wh(self) -> tuple[int, int]:
+        return self.vsn.width * self.smn_scale, self.vsn.height * self.smn_scale
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict) -> SVSConfig:
+        def tup(x: dict) -> dict:
+            return {k: tuple(v) if isinstance(v, list) else v for k, v in x.items()}
+
+        try:
+            return cls(preset=d["preset"], vsn=VSNConfig(**tup(d["vsn"])),
+                       smn=SMNConfig(**tup(d["smn"])), smn_scale=int(d.get("smn_scale", 2)))
+        except (KeyError, TypeError) as e:
+            raise SVSError(f"model config is malformed ({e})") from None
+
+
+PRESETS: dict[str, SVSConfig] = {
+    # SPEC sections 2-3: 640x192 VSN with the fc top, D = 65; 1280x384 DispFullNet.
+    "paper": SVSConfig(preset="paper"),
+    # Trains on 2 CPU cores: 320x96 VSN, D = 33 (the paper's 0.1 x width range), a conv
+    # top; the SMN at 640x192 with narrow channels and a correlation range that covers
+    # 2x the VSN's range at 1/4 resolution.
+    "tiny": SVSConfig(
+        preset="tiny",
+        vsn=VSNConfig(width=320, height=96, num_disparities=33, vgg_channels=(16, 32, 64, 96, 128),
+                      branch_channels=32, top="conv", fc_channels=0),
+        smn=SMNConfig(encoder_channels=(16, 32, 64, 96, 128, 192), redir_channels=16,
+                      decoder_channels=(96, 64, 32, 16, 16, 8), max_displacement=20),
+    ),
+}
+
+
+def get_preset(name: str) -> SVSConfig:
+    if name not in PRESETS:
+        raise SVSError(f"unknown preset {name!r}; choose one of {', '.join(PRESETS)}")
+    return PRESETS[name]

@@ -1,0 +1,184 @@
+"""File formats shared by every reader and writer: images, PFM, KITTI 16-bit disparity,
+atomic writes. Every failure is an ``SVSError`` naming the file."""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import re
+import tempfile
+from collections.abc import Iterator
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from svs_model.errors import SVSError
+
+IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".ppm", ".bmp", ".tif", ".tiff", ".webp")
+
+
+@contextlib.contextmanager
+def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
+    """Yield a temp path beside ``path``; rename it onto ``path`` only if the block succeeds.
+
+    The temp name keeps the suffix so writers that dispatch on it (cv2, open3d, numpy) work.
+    """
+    path = Path(path)
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise SVSError(f"{path.parent}: cannot create output folder ({e.strerror})") from None
+    if not os.access(path.parent, os.W_OK):
+        raise SVSError(f"{path.parent}: output folder is not writable")
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=f".tmp{path.suffix}", dir=path.parent)
+    os.close(fd)
+    tmp_path = Path(tmp)
+    try:
+        yield tmp_path
+        os.replace(tmp_path, path)
+    finally:
+        if tmp_path.exists():
+            tmp_path.unlink()
+
+
+def require_file(path: str | os.PathLike, what: str = "file") -> Path:
+    path = Path(path)
+    if not path.is_file():
+        raise SVSError(f"{path}: {what} not found")
+    return path
+
+
+def read_image_rgb(path: str | os.PathLike) -> np.ndarray:
+    """Read an 8-bit colour image as (H, W, 3) uint8 RGB (greyscale is replicated)."""
+    path = require_file(path, "image")
+    img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    if img is None or img.size == 0:
+        raise SVSError(f"{path}: cannot decode image (unreadable or truncated)")
+    if img.dtype == np.uint16:
+        img = (img >> 8).astype(np.uint8)
+    if img.ndim == 2:
+        img = np.repeat(img[:, :, None], 3, axis=2)
+    elif img.shape[2] == 4:
+        img = img[:, :, :3]
+    return np.ascontiguousarray(img[:, :, ::-1])
+
+
+def write_image_rgb(path: str | os.PathLike, image_rgb: np.ndarray) -> None:
+    """Write (H, W, 3) uint8 RGB atomically (format from the suffix)."""
+    with atomic_path(path) as tmp:
+        if not cv2.imwrite(str(tmp), np.ascontiguousarray(image_rgb[:, :, ::-1])):
+            raise SVSError(f"{path}: cannot write image")
+
+
+def read_kitti_disparity(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray]:
+    """KITTI 16-bit PNG disparity: value / 256 px, 0 = no measurement.
+
+    Returns:
+        disparity_px: (H, W) float32, 0 where invalid.
+        valid: (H, W) bool.
+    """
+    path = require_file(path, "disparity map")
+    raw = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    if raw is None:
+        raise SVSError(f"{path}: cannot decode disparity PNG (unreadable or truncated)")
+    if raw.dtype != np.uint16 or raw.ndim != 2:
+        raise SVSError(f"{path}: KITTI disparity must be a single-channel 16-bit PNG, got {raw.dtype} {raw.shape}")
+    valid = raw > 0
+    return (raw.astype(np.float32) / 256.0) * valid, valid
+
+
+def write_kitti_disparity(path: str | os.PathLike, disparity_px: np.ndarray) -> None:
+    """Write disparity as KITTI's 16-bit PNG (x 256, 0 = invalid; negative/NaN -> 0)."""
+    d = np.nan_to_num(np.asarray(disparity_px, np.float64), nan=0.0, posinf=0.0, neginf=0.0)
+    raw = np.clip(np.round(d * 256.0), 0, 65535).astype(np.uint16)
+    with atomic_path(path) as tmp:
+        if not cv2.imwrite(str(tmp), raw):
+            raise SVSError(f"{path}: cannot write disparity PNG")
+
+
+def read_pfm(path: str | os.PathLike) -> np.ndarray:
+    """Read a PFM file: (H, W) or (H, W, 3) float32, top row first.
+
+    PFM stores rows bottom-up; a negative scale means little-endian data.
+    """
+    path = require_file(path, "PFM file")
+    with open(path, "rb") as f:
+        header = f.readline().rstrip()
+        if header not in (b"PF", b"Pf"):
+            raise SVSError(f"{path}: malformed PFM (header must be 'PF' or 'Pf', got {header[:10]!r})")
+        channels = 3 if header == b"PF" else 1
+        dims = f.readline()
+        while dims.startswith(b"#"):
+            dims = f.readline()
+        m = re.match(rb"^\s*(\d+)\s+(\d+)\s*$", dims)
+        if not m:
+            raise SVSError(f"{path}: malformed PFM (bad size line {dims[:20]!r})")
+        width, height = int(m.group(1)), int(m.group(2))
+        try:
+            scale = float(f.readline().strip())
+        except ValueError:
+            raise SVSError(f"{path}: malformed PFM (bad scale line)") from None
+        if scale == 0:
+            raise SVSError(f"{path}: malformed PFM (scale is 0)")
+        dtype = "<f4" if scale < 0 else ">f4"
+        count = width * height * channels
+        data = np.frombuffer(f.read(), dtype=dtype)
+    if data.size < count:
+        raise SVSError(f"{path}: truncated PFM ({data.size} of {count} values)")
+    shape = (height, width, channels) if channels == 3 else (height, width)
+    return np.ascontiguousarray(np.flipud(data[:count].reshape(shape))).astype(np.float32)
+
+
+def write_pfm(path: str | os.PathLike, array: np.ndarray, little_endian: bool = True) -> None:
+    """Write (H, W) or (H, W, 3) float32 as PFM (bottom-up rows), atomically."""
+    a = np.asarray(array, dtype=np.float32)
+    if a.ndim not in (2, 3) or (a.ndim == 3 and a.shape[2] != 3):
+        raise SVSError(f"{path}: PFM holds (H, W) or (H, W, 3) arrays, got {a.shape}")
+    header = b"PF\n" if a.ndim == 3 else b"Pf\n"
+    data = np.flipud(a).astype("<f4" if little_endian else ">f4")
+    with atomic_path(path) as tmp, open(tmp, "wb") as f:
+        f.write(header)
+        f.write(f"{a.shape[1]} {a.shape[0]}\n".encode())
+        f.write(b"-1.0\n" if little_endian else b"1.0\n")
+        f.write(data.tobytes())
+
+
+def save_npy(path: str | os.PathLike, array: np.ndarray) -> None:
+    """np.save, atomically."""
+    with atomic_path(path) as tmp, open(tmp, "wb") as f:
+        np.save(f, array)
+
+
+def load_npy(path: str | os.PathLike) -> np.ndarray:
+    """np.load with pickles refused."""
+    path = require_file(path, "array file")
+    try:
+        return np.load(path, allow_pickle=False)
+    except (ValueError, OSError, EOFError) as e:
+        raise SVSError(f"{path}: cannot read .npy ({e})") from None
+
+
+def check_finite(array: np.ndarray, name: str) -> None:
+    """Raise SVSError if ``array`` holds NaN or inf."""
+    if not np.isfinite(array).all():
+        raise SVSError(f"{name}: contains NaN or inf values")
+
+
+def list_images(folder: str | os.PathLike) -> list[Path]:
+    """Image files of a folder in name order; other files are skipped with a warning."""
+    import warnings
+
+    folder = Path(folder)
+    if not folder.is_dir():
+        raise SVSError(f"{folder}: folder not found")
+    images, skipped = [], []
+    for p in sorted(folder.iterdir()):
+        if p.is_file():
+            (images if p.suffix.lower() in IMAGE_SUFFIXES else skipped).append(p)
+    if skipped:
+        warnings.warn(f"{folder}: skipping {len(skipped)} non-image file(s): "
+                      + ", ".join(p.name for p in skipped[:5]), stacklevel=2)
+    if not images:
+        raise SVSError(f"{folder}: no images found")
+    return images

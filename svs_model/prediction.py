@@ -1,0 +1,57 @@
+"""The prediction record: everything the viewers and the evaluation need from one frame.
+
+The viewers (``svs_viz``) depend on the model only through this record and
+``svs_model.geometry``; they never reach into the networks."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from svs_model.camera import Camera
+
+MODES = ("svs", "stereo_gt_right", "prob_disp")
+
+
+@dataclass
+class Prediction:
+    """One frame's prediction. Shapes: original image H x W, network (VSN) h x w, D channels.
+
+    Attributes:
+        image: (H, W, 3) uint8 RGB input, as given.
+        right_view: (h, w, 3) uint8 synthetic right view at VSN resolution (the real right
+            view, resized, in ``stereo_gt_right`` mode).
+        prob_volume: (D, h, w) float32 softmax over disparities 0..D-1 (VSN pixels).
+        prob_disparity: (h, w) float32 expectation sum_d d * P_d in VSN pixels.
+        disparity_px: (H, W) float32 final disparity in original-image pixels (the
+            primitive disparity, upsampled and rescaled, in ``prob_disp`` mode).
+        pyramid: SMN predictions coarse to fine, each (h_l, w_l) float32 in pixels of the
+            SMN input at that level; empty in ``prob_disp`` mode.
+        camera: the camera of the original image, or None.
+        depth_m: (H, W) float32 metres (0 where disparity <= 0) when ``camera`` is known.
+        mode: one of ``MODES``.
+        net_size_wh: (w, h) of the VSN input; the SMN ran at 2x that.
+        timings_ms: wall time per stage.
+    """
+
+    image: np.ndarray
+    right_view: np.ndarray
+    prob_volume: np.ndarray
+    prob_disparity: np.ndarray
+    disparity_px: np.ndarray
+    pyramid: list[np.ndarray] = field(default_factory=list)
+    camera: Camera | None = None
+    depth_m: np.ndarray | None = None
+    mode: str = "svs"
+    net_size_wh: tuple[int, int] = (0, 0)
+    timings_ms: dict = field(default_factory=dict)
+
+    @property
+    def num_disparities(self) -> int:
+        return int(self.prob_volume.shape[0])
+
+    def entropy(self) -> np.ndarray:
+        """(h, w) float32 entropy of P in nats (0 = certain, log D = uniform)."""
+        p = np.clip(self.prob_volume.astype(np.float32), 1e-12, 1.0)
+        return -(p * np.log(p)).sum(axis=0)
