@@ -26,13 +26,13 @@ test: $(STAMP)
 	$(BIN)/python -m pytest -q
 
 test-slow: $(STAMP)
-	$(BIN)/python -m pytest -q -m slow
+	$(BIN)/python -m pytest -q -m slow || [ $$? -eq 5 ]  # 5: none collected
 
 test-browser: $(STAMP)
 	@if [ "$$(id -u)" = "0" ] && ! command -v chromium >/dev/null; then \
 		(apt-get install -y -qq chromium >/dev/null 2>&1 || \
 		 (apt-get update -qq >/dev/null 2>&1 && apt-get install -y -qq chromium >/dev/null)); fi
-	$(BIN)/python -m pytest -q -m browser
+	$(BIN)/python -m pytest -q -m browser || [ $$? -eq 5 ]
 
 lint: $(STAMP)
 	$(BIN)/ruff check .

@@ -44,7 +44,9 @@ def resize_disparity(disparity_px: np.ndarray, width: int, height: int) -> np.nd
 
     d = np.asarray(disparity_px, dtype=np.float32)
     scale = width / d.shape[1]
-    out = cv2.resize(d, (int(width), int(height)), interpolation=cv2.INTER_NEAREST)
+    # INTER_NEAREST_EXACT samples pixel centres (the convention of Camera.resized);
+    # plain INTER_NEAREST is shifted by up to half a source pixel.
+    out = cv2.resize(d, (int(width), int(height)), interpolation=cv2.INTER_NEAREST_EXACT)
     return out * np.float32(scale)
 
 

@@ -52,7 +52,15 @@ def require_file(path: str | os.PathLike, what: str = "file") -> Path:
 def read_image_rgb(path: str | os.PathLike) -> np.ndarray:
     """Read an 8-bit colour image as (H, W, 3) uint8 RGB (greyscale is replicated)."""
     path = require_file(path, "image")
-    img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    try:
+        data = path.read_bytes()
+    except OSError as e:
+        raise SVSError(f"{path}: cannot read image ({e.strerror})") from None
+    # libjpeg decodes a truncated JPEG with only a warning (grey bottom rows): check the
+    # end-of-image marker ourselves.
+    if data[:2] == b"\xff\xd8" and b"\xff\xd9" not in data[-1024:]:
+        raise SVSError(f"{path}: truncated JPEG (no end-of-image marker)")
+    img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED) if data else None
     if img is None or img.size == 0:
         raise SVSError(f"{path}: cannot decode image (unreadable or truncated)")
     if img.dtype == np.uint16:
@@ -123,7 +131,10 @@ def read_pfm(path: str | os.PathLike) -> np.ndarray:
             raise SVSError(f"{path}: malformed PFM (scale is 0)")
         dtype = "<f4" if scale < 0 else ">f4"
         count = width * height * channels
-        data = np.frombuffer(f.read(), dtype=dtype)
+        if width == 0 or height == 0:
+            raise SVSError(f"{path}: malformed PFM (size {width}x{height})")
+        raw = f.read()
+        data = np.frombuffer(raw[: len(raw) // 4 * 4], dtype=dtype)
     if data.size < count:
         raise SVSError(f"{path}: truncated PFM ({data.size} of {count} values)")
     shape = (height, width, channels) if channels == 3 else (height, width)

@@ -1,0 +1,107 @@
+"""``svs eval-depth`` and ``svs eval-stereo``: score saved predictions against ground truth
+with the protocols of ``svs_model.evaluate_depth`` / ``svs_model.evaluate_stereo``."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from svs_model.errors import SVSError
+
+DEPTH_KEYS = ("abs_rel", "sq_rel", "rmse", "rmse_log", "a1", "a2", "a3", "n_frames")
+STEREO_KEYS = ("d1_bg", "d1_fg", "d1_all", "epe", "n_pixels", "density")
+
+
+def load_depth_npz(path: Path, what: str) -> dict:
+    """An .npz of (H, W) depth maps keyed by frame id (pickles refused)."""
+    import zipfile
+
+    import numpy as np
+
+    from svs_model.io_utils import require_file
+
+    require_file(path, f"{what} .npz")
+    try:
+        with np.load(path, allow_pickle=False) as npz:
+            return {key: npz[key] for key in npz.files}
+    except (ValueError, OSError, EOFError, zipfile.BadZipFile) as e:
+        raise SVSError(f"{path}: cannot read {what} .npz ({e})") from None
+
+
+def write_json(path: Path, payload: dict) -> None:
+    from svs_model.io_utils import atomic_path
+
+    with atomic_path(path) as tmp:
+        tmp.write_text(json.dumps(payload, indent=2) + "\n")
+
+
+def _fmt(value) -> str:
+    if value is None:
+        return "-"
+    return str(value) if isinstance(value, int) else f"{value:.4f}"
+
+
+def markdown_table(result: dict, keys: tuple[str, ...], headers: tuple[str, ...]) -> str:
+    return "\n".join([
+        "| " + " | ".join(headers) + " |",
+        "|" + "---|" * len(headers),
+        "| " + " | ".join(_fmt(result[k]) for k in keys) + " |",
+    ])
+
+
+def eval_depth(
+    pred: Annotated[Path, typer.Option("--pred", help="predicted depth (m), .npz keyed by frame id")],
+    gt: Annotated[Path, typer.Option("--gt", help="ground-truth depth (m, 0 = none), .npz keyed by frame id")],
+    cap: Annotated[int, typer.Option("--cap", help="80: 0.001-80 m, 50: 1-50 m")] = 80,
+    crop: Annotated[str, typer.Option("--crop", help="garg, eigen or none")] = "garg",
+    median_scaling: Annotated[bool, typer.Option("--median-scaling", help="scale each prediction by median(gt)/median(pred) (off: SVS is metric)")] = False,
+    json_out: Annotated[Path | None, typer.Option("--json", help="also write the metrics here")] = None,
+) -> None:
+    """KITTI depth metrics (per image, then the mean), SPEC section 5."""
+    from svs_model.evaluate_depth import CAPS, CROPS, evaluate_depth_frames
+
+    if cap not in CAPS:
+        raise SVSError(f"--cap: expected 80 or 50, got {cap}")
+    if crop not in (*CROPS, "none"):
+        raise SVSError(f"--crop: expected garg, eigen or none, got {crop!r}")
+    preds = load_depth_npz(pred, "prediction")
+    gts = load_depth_npz(gt, "ground truth")
+    result = evaluate_depth_frames(preds, gts, cap=cap, crop=crop, median_scaling=median_scaling)
+    payload = {k: result[k] for k in DEPTH_KEYS}
+    lo, hi = CAPS[cap]
+    typer.echo(f"depth: {payload['n_frames']} frames, cap {lo:g}-{hi:g} m, crop {crop}"
+               + (", median scaling" if median_scaling else ""))
+    typer.echo(markdown_table(payload, DEPTH_KEYS,
+                              ("AbsRel", "SqRel", "RMSE", "RMSE log", "d<1.25", "d<1.25^2",
+                               "d<1.25^3", "frames")))
+    if json_out is not None:
+        write_json(json_out, payload)
+
+
+def eval_stereo(
+    pred: Annotated[Path, typer.Option("--pred", help="folder of <frame id>.png (KITTI 16-bit, x256) or <frame id>.npy (px, <0 = none)")],
+    gt: Annotated[Path, typer.Option("--gt", help="KITTI 2015/2012 training folder (disp_occ_0/, obj_map/ or disp_occ/; or <id>/disp_occ_0.png)")],
+    json_out: Annotated[Path | None, typer.Option("--json", help="also write the metrics here")] = None,
+) -> None:
+    """KITTI stereo D1 (percent, pixel-weighted over the set) and EPE, SPEC section 5."""
+    from svs_model.evaluate_stereo import (
+        evaluate_stereo_frames,
+        load_kitti_gt_folder,
+        load_prediction_folder,
+    )
+
+    preds = load_prediction_folder(pred)
+    gts = load_kitti_gt_folder(gt)
+    result = evaluate_stereo_frames(preds, gts)
+    payload = {k: result[k] for k in STEREO_KEYS}
+    payload["units"] = {"d1_bg": "percent", "d1_fg": "percent", "d1_all": "percent",
+                        "epe": "px", "density": "percent"}
+    typer.echo(f"stereo: {len(gts)} frames, {payload['n_pixels']} ground-truth pixels; "
+               "D1 and density in percent, EPE in px")
+    typer.echo(markdown_table(payload, STEREO_KEYS,
+                              ("D1-bg %", "D1-fg %", "D1-all %", "EPE px", "pixels", "density %")))
+    if json_out is not None:
+        write_json(json_out, payload)

@@ -1,0 +1,242 @@
+"""Calibration files of the datasets: KITTI raw (calib_cam_to_cam.txt + calib_velo_to_cam.txt,
+also KITTI 2015's training/calib_cam_to_cam/*.txt), the KITTI object format (calib.txt with
+P0..P3, R0_rect, Tr_velo_to_cam), Middlebury 2014 (calib.txt), and SVS-Synth's camera.json.
+
+Every failure is an ``SVSError`` naming the file (and the key when one is missing)."""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+from pathlib import Path
+
+import numpy as np
+
+from svs_model.camera import Camera
+from svs_model.errors import SVSError
+
+RAW_CAM_TO_CAM = "calib_cam_to_cam.txt"
+RAW_VELO_TO_CAM = "calib_velo_to_cam.txt"
+
+
+def read_key_values(path: str | os.PathLike, separator: str = ":") -> dict[str, str]:
+    """Lines ``key<separator> value`` as a dict of stripped strings (blank lines skipped)."""
+    path = Path(path)
+    if not path.is_file():
+        raise SVSError(f"{path}: calibration file not found")
+    try:
+        text = path.read_text(encoding="utf-8", errors="strict")
+    except (OSError, UnicodeDecodeError) as e:
+        raise SVSError(f"{path}: cannot read calibration file ({e})") from None
+    out: dict[str, str] = {}
+    for line in text.splitlines():
+        if separator in line:
+            key, value = line.split(separator, 1)
+            out[key.strip()] = value.strip()
+    return out
+
+
+def _matrix(kv: dict[str, str], key: str, shape: tuple[int, int], path: Path) -> np.ndarray:
+    """Parse ``kv[key]`` as a row-major float64 matrix of ``shape``."""
+    if key not in kv:
+        raise SVSError(f"{path}: calibration key {key!r} is missing")
+    try:
+        values = np.array([float(x) for x in kv[key].split()], dtype=np.float64)
+    except ValueError:
+        raise SVSError(f"{path}: calibration key {key!r} is not a list of numbers") from None
+    if values.size != shape[0] * shape[1]:
+        raise SVSError(f"{path}: calibration key {key!r} has {values.size} values, "
+                       f"expected {shape[0] * shape[1]}")
+    return values.reshape(shape)
+
+
+def _pad4(m: np.ndarray) -> np.ndarray:
+    """3x3 or 3x4 -> 4x4 homogeneous (bottom row 0 0 0 1)."""
+    out = np.eye(4)
+    out[: m.shape[0], : m.shape[1]] = m
+    return out
+
+
+def _resolve_raw_files(date_dir_or_file: str | os.PathLike) -> tuple[Path, Path]:
+    p = Path(date_dir_or_file)
+    if p.is_dir():
+        return p / RAW_CAM_TO_CAM, p / RAW_VELO_TO_CAM
+    if not p.exists():
+        raise SVSError(f"{p}: calibration folder or file not found")
+    return p, p.parent / RAW_VELO_TO_CAM
+
+
+def read_kitti_cam_to_cam(path: str | os.PathLike) -> dict:
+    """KITTI raw / KITTI 2015 ``calib_cam_to_cam`` file.
+
+    Returns:
+        P_rect_02, P_rect_03: (3, 4) float64 rectified projections of cameras 2 and 3.
+        R_rect_00: (4, 4) float64 rectifying rotation of camera 0, padded.
+        image_size_wh: (w, h) of the rectified images (S_rect_02).
+    """
+    path = Path(path)
+    kv = read_key_values(path)
+    size = _matrix(kv, "S_rect_02", (1, 2), path)[0]
+    return {
+        "P_rect_02": _matrix(kv, "P_rect_02", (3, 4), path),
+        "P_rect_03": _matrix(kv, "P_rect_03", (3, 4), path),
+        "R_rect_00": _pad4(_matrix(kv, "R_rect_00", (3, 3), path)),
+        "image_size_wh": (int(round(size[0])), int(round(size[1]))),
+    }
+
+
+def read_kitti_raw_calib(date_dir_or_file: str | os.PathLike) -> dict:
+    """KITTI raw drive calibration: a date folder holding calib_cam_to_cam.txt and
+    calib_velo_to_cam.txt, or the path of calib_cam_to_cam.txt (velo file beside it).
+
+    Returns the keys of :func:`read_kitti_cam_to_cam` plus ``Tr_velo_to_cam`` (4, 4) float64.
+    """
+    cam_file, velo_file = _resolve_raw_files(date_dir_or_file)
+    calib = read_kitti_cam_to_cam(cam_file)
+    kv = read_key_values(velo_file)
+    rt = np.hstack([_matrix(kv, "R", (3, 3), velo_file), _matrix(kv, "T", (3, 1), velo_file)])
+    calib["Tr_velo_to_cam"] = _pad4(rt)
+    return calib
+
+
+def read_kitti_object_calib(calib_txt: str | os.PathLike) -> dict:
+    """KITTI object-format calib.txt (P0..P3, R0_rect, Tr_velo_to_cam), same keys as
+    :func:`read_kitti_raw_calib`; ``image_size_wh`` is None (the file does not hold it)."""
+    path = Path(calib_txt)
+    kv = read_key_values(path)
+    return {
+        "P_rect_02": _matrix(kv, "P2", (3, 4), path),
+        "P_rect_03": _matrix(kv, "P3", (3, 4), path),
+        "R_rect_00": _pad4(_matrix(kv, "R0_rect", (3, 3), path)),
+        "Tr_velo_to_cam": _pad4(_matrix(kv, "Tr_velo_to_cam", (3, 4), path)),
+        "image_size_wh": None,
+    }
+
+
+_MB_MATRIX = re.compile(r"^\[(.*)\]$")
+
+
+def read_middlebury_calib(calib_txt: str | os.PathLike) -> dict:
+    """Middlebury 2014 calib.txt.
+
+    Returns:
+        cam0 (3, 3) float64 (and cam1 when present), baseline_m (the file's mm / 1000),
+        doffs (px, x-offset of the principal points: depth = baseline * f / (d + doffs)),
+        width, height, ndisp (ints).
+    """
+    path = Path(calib_txt)
+    kv = read_key_values(path, separator="=")
+    out: dict = {}
+    for cam in ("cam0", "cam1"):
+        if cam not in kv:
+            if cam == "cam0":
+                raise SVSError(f"{path}: calibration key 'cam0' is missing")
+            continue
+        m = _MB_MATRIX.match(kv[cam])
+        rows = m.group(1).replace(";", " ") if m else ""
+        out[cam] = _matrix({cam: rows}, cam, (3, 3), path)
+    for key, cast in (("doffs", float), ("baseline", float), ("width", int), ("height", int),
+                      ("ndisp", int)):
+        if key not in kv:
+            raise SVSError(f"{path}: calibration key {key!r} is missing")
+        try:
+            out[key] = cast(float(kv[key])) if cast is int else cast(kv[key])
+        except ValueError:
+            raise SVSError(f"{path}: calibration key {key!r} is not a number") from None
+    out["baseline_m"] = out.pop("baseline") / 1000.0
+    return out
+
+
+def kitti_focal_baseline(calib: dict) -> tuple[float, float]:
+    """focal = P_rect_02[0, 0]; baseline = b3 - b2 with b_i = P_rect_0i[0, 3] / -P_rect_0i[0, 0]
+    (SPEC section 5)."""
+    p2, p3 = calib["P_rect_02"], calib["P_rect_03"]
+    b2 = p2[0, 3] / -p2[0, 0]
+    b3 = p3[0, 3] / -p3[0, 0]
+    return float(p2[0, 0]), float(b3 - b2)
+
+
+def kitti_camera(calib: dict, width: int, height: int) -> Camera:
+    """Left (camera 2) Camera from a KITTI calib dict whose P matrices refer to ``width`` x
+    ``height`` images."""
+    fx, baseline = kitti_focal_baseline(calib)
+    p2 = calib["P_rect_02"]
+    return Camera(fx=fx, fy=float(p2[1, 1]), cx=float(p2[0, 2]), cy=float(p2[1, 2]),
+                  baseline_m=baseline, width=int(width), height=int(height))
+
+
+def _kitti_camera_from_kv(path: Path, width: int | None, height: int | None) -> Camera:
+    # Only the projections are needed for a camera: KITTI 2012's calib files hold P0..P3 only.
+    kv = read_key_values(path)
+    if "P_rect_02" in kv:
+        calib = read_kitti_cam_to_cam(path)
+        native = calib["image_size_wh"]
+    else:
+        calib = {"P_rect_02": _matrix(kv, "P2", (3, 4), path),
+                 "P_rect_03": _matrix(kv, "P3", (3, 4), path)}
+        if width is None or height is None:
+            raise SVSError(f"{path}: object-format calib holds no image size; pass width and height")
+        native = (width, height)
+    cam = kitti_camera(calib, *native)
+    return cam if width is None or height is None else _resize(cam, width, height)
+
+
+def _resize(cam: Camera, width: int, height: int) -> Camera:
+    return cam if (cam.width, cam.height) == (width, height) else cam.resized(width, height)
+
+
+def read_camera_json(path: str | os.PathLike) -> Camera:
+    """SVS-Synth's camera.json: {"fx", "fy", "cx", "cy", "baseline_m", "width", "height"}."""
+    path = Path(path)
+    try:
+        d = json.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise SVSError(f"{path}: camera file not found") from None
+    except (OSError, ValueError) as e:
+        raise SVSError(f"{path}: cannot parse camera JSON ({e})") from None
+    keys = ("fx", "fy", "cx", "cy", "baseline_m", "width", "height")
+    if not isinstance(d, dict):
+        raise SVSError(f"{path}: camera JSON must be an object with keys {', '.join(keys)}")
+    for k in keys:
+        if k not in d:
+            raise SVSError(f"{path}: calibration key {k!r} is missing")
+        if not isinstance(d[k], (int, float)) or isinstance(d[k], bool):
+            raise SVSError(f"{path}: calibration key {k!r} is not a number")
+    return Camera(fx=float(d["fx"]), fy=float(d["fy"]), cx=float(d["cx"]), cy=float(d["cy"]),
+                  baseline_m=float(d["baseline_m"]), width=int(d["width"]), height=int(d["height"]))
+
+
+def camera_from_calib(path: str | os.PathLike, width: int | None = None,
+                      height: int | None = None) -> Camera:
+    """Camera of the left view from any supported calibration, scaled to ``width`` x ``height``.
+
+    ``path`` may be a KITTI raw date folder or calib_cam_to_cam file, a KITTI object / 2012
+    calib.txt (its P matrices refer to the image itself, so width/height are required),
+    a Middlebury calib.txt, or a camera.json.
+    """
+    p = Path(path)
+    if p.is_dir():
+        if (p / RAW_CAM_TO_CAM).is_file():
+            p = p / RAW_CAM_TO_CAM
+        elif (p / "calib.txt").is_file():
+            p = p / "calib.txt"
+        elif (p / "camera.json").is_file():
+            p = p / "camera.json"
+        else:
+            raise SVSError(f"{p}: no {RAW_CAM_TO_CAM}, calib.txt or camera.json in this folder")
+    if not p.is_file():
+        raise SVSError(f"{p}: calibration file not found")
+    if p.suffix.lower() == ".json":
+        cam = read_camera_json(p)
+        return cam if width is None or height is None else _resize(cam, width, height)
+    if re.search(r"^\s*cam0\s*=", p.read_text(encoding="utf-8", errors="replace"), re.M):
+        mb = read_middlebury_calib(p)
+        k = mb["cam0"]
+        cam = Camera(fx=float(k[0, 0]), fy=float(k[1, 1]), cx=float(k[0, 2]), cy=float(k[1, 2]),
+                     baseline_m=mb["baseline_m"], width=mb["width"], height=mb["height"])
+        return cam if width is None or height is None else _resize(cam, width, height)
+    kv = read_key_values(p)
+    if "P_rect_02" in kv or "P2" in kv:
+        return _kitti_camera_from_kv(p, width, height)
+    raise SVSError(f"{p}: unknown calibration format (expected P_rect_02, P2, cam0 or a camera.json)")

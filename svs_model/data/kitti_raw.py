@@ -1,0 +1,191 @@
+"""KITTI raw drives: stereo pairs listed by a split file (Eigen's), with ground-truth depth
+projected from the Velodyne scan exactly as SPEC section 5 (monodepth's generate_depth_map).
+
+Layout: root/<date>/calib_cam_to_cam.txt, calib_velo_to_cam.txt,
+root/<date>/<date>_drive_NNNN_sync/{image_02,image_03}/data/NNNNNNNNNN.{jpg,png},
+root/<date>/<date>_drive_NNNN_sync/velodyne_points/data/NNNNNNNNNN.bin."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from svs_model.data.calib import kitti_camera, read_kitti_raw_calib
+from svs_model.data.sample import StereoSample
+from svs_model.errors import SVSError
+from svs_model.geometry import depth_to_disparity
+from svs_model.io_utils import read_image_rgb
+
+# The Eigen lists name .jpg (monodepth converted KITTI's png); a plain download has .png.
+IMAGE_FALLBACK_SUFFIXES = (".jpg", ".png", ".jpeg")
+
+
+def read_velodyne(path: str | os.PathLike) -> np.ndarray:
+    """A KITTI Velodyne scan: (N, 4) float32 rows (x, y, z, reflectance), Velodyne frame, m."""
+    path = Path(path)
+    if not path.is_file():
+        raise SVSError(f"{path}: Velodyne scan not found")
+    size = path.stat().st_size
+    if size % 16 != 0:
+        raise SVSError(f"{path}: Velodyne .bin size {size} is not a multiple of 16 bytes "
+                       "(4 float32 per point)")
+    return np.fromfile(path, dtype="<f4").reshape(-1, 4)
+
+
+def velodyne_depth(points: np.ndarray, calib: dict, width: int, height: int,
+                   p_rect_key: str = "P_rect_02") -> np.ndarray:
+    """Sparse depth map of one scan in the rectified left image (SPEC section 5).
+
+    Keeps points with x >= 0 (Velodyne frame), projects them with
+    P_rect_02 @ R_rect_00 @ Tr_velo_to_cam, pixel = round(u) - 1, round(v) - 1 (monodepth's
+    convention, to match KITTI's Matlab code), keeps in-bounds ones; when several land on
+    one pixel the nearest wins. Depth is the projective z, i.e. camera 2's z.
+
+    Args:
+        points: (N, >=3) Velodyne points in metres. calib: a dict from ``read_kitti_*_calib``.
+        width, height: image size the P matrix refers to.
+    Returns:
+        (height, width) float32 depth in metres, 0 = no point.
+    """
+    pts = np.asarray(points, dtype=np.float64)
+    pts = pts[pts[:, 0] >= 0]
+    homog = np.hstack([pts[:, :3], np.ones((len(pts), 1))])
+    velo_to_image = calib[p_rect_key] @ calib["R_rect_00"] @ calib["Tr_velo_to_cam"]
+    proj = homog @ velo_to_image.T  # (N, 3)
+    z = proj[:, 2]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        u = np.round(proj[:, 0] / z) - 1
+        v = np.round(proj[:, 1] / z) - 1
+    keep = (u >= 0) & (v >= 0) & (u < width) & (v < height)  # NaN/inf compare False
+    flat = v[keep].astype(np.int64) * width + u[keep].astype(np.int64)
+    depth = np.full(width * height, np.inf)
+    np.minimum.at(depth, flat, z[keep])  # nearest wins on collisions
+    depth[~np.isfinite(depth)] = 0.0
+    depth[depth < 0] = 0.0  # as monodepth: a point behind camera 2 clears its pixel
+    return depth.reshape(height, width).astype(np.float32)
+
+
+def read_split(list_file: str | os.PathLike) -> list[tuple[str, str]]:
+    """A split list: (left_rel_path, right_rel_path) per non-empty line.
+
+    Accepts Eigen's ``date/drive/image_02/data/N.jpg date/drive/image_03/data/N.jpg`` lines
+    and monodepth2's ``date/drive N l|r`` lines (left = the named side).
+    """
+    path = Path(list_file)
+    if not path.is_file():
+        raise SVSError(f"{path}: split file not found")
+    pairs: list[tuple[str, str]] = []
+    for lineno, line in enumerate(path.read_text(encoding="utf-8", errors="replace").splitlines(), 1):
+        tokens = line.split()
+        if not tokens:
+            continue
+        if len(tokens) == 2:
+            pairs.append((tokens[0], tokens[1]))
+        elif len(tokens) == 3 and tokens[1].isdigit() and tokens[2] in ("l", "r"):
+            sides = ("image_02", "image_03") if tokens[2] == "l" else ("image_03", "image_02")
+            name = f"{int(tokens[1]):010d}.jpg"
+            pairs.append(tuple(f"{tokens[0]}/{s}/data/{name}" for s in sides))  # type: ignore[arg-type]
+        else:
+            raise SVSError(f"{path}:{lineno}: expected 'left_path right_path', got {line.strip()[:80]!r}")
+    if not pairs:
+        raise SVSError(f"{path}: split file lists no frames")
+    return pairs
+
+
+def resolve_image(path: Path) -> Path:
+    """``path`` if it exists, else the same name with another image suffix (.jpg <-> .png)."""
+    if path.is_file():
+        return path
+    for suffix in IMAGE_FALLBACK_SUFFIXES:
+        alt = path.with_suffix(suffix)
+        if alt.is_file():
+            return alt
+    raise SVSError(f"{path}: image not found (also tried {', '.join(IMAGE_FALLBACK_SUFFIXES)})")
+
+
+def velodyne_path_for(image_path: Path) -> Path:
+    """date/drive/image_02/data/N.ext -> date/drive/velodyne_points/data/N.bin."""
+    drive = image_path.parent.parent.parent
+    return drive / "velodyne_points" / "data" / f"{image_path.stem}.bin"
+
+
+def _source_id(rel_left: str) -> str:
+    parts = Path(rel_left).parts
+    drive = parts[-4] if len(parts) >= 4 else "drive"
+    return f"{drive.removesuffix('_sync')}/{Path(rel_left).stem}"
+
+
+class KittiRawDataset:
+    """KITTI raw stereo pairs with Velodyne ground truth.
+
+    Args:
+        root: folder holding the date folders.
+        split_file: a split list (paths relative to ``root``); None lists every frame of
+            every drive under ``root``.
+        with_depth: project the Velodyne scan (SVSError if it is missing); False skips it.
+    Samples: left/right (H, W, 3) uint8, depth_m (H, W) float32 (0 = none), disparity_px =
+    fx * B / depth (0 = none), valid = depth > 0, camera from the drive's calibration.
+    """
+
+    def __init__(self, root: str | os.PathLike, split_file: str | os.PathLike | None = None,
+                 with_depth: bool = True):
+        self.root = Path(root)
+        if not self.root.is_dir():
+            raise SVSError(f"{self.root}: KITTI raw folder not found")
+        self.with_depth = with_depth
+        self.pairs = read_split(split_file) if split_file is not None else self._scan()
+        self.ids = [_source_id(left) for left, _ in self.pairs]
+        self._calib_cache: dict[Path, dict] = {}
+
+    def _scan(self) -> list[tuple[str, str]]:
+        pairs = []
+        for left in sorted(self.root.glob("*/*/image_02/data/*")):
+            if left.suffix.lower() in IMAGE_FALLBACK_SUFFIXES:
+                rel = left.relative_to(self.root)
+                pairs.append((rel.as_posix(), rel.as_posix().replace("/image_02/", "/image_03/")))
+        if not pairs:
+            raise SVSError(f"{self.root}: no KITTI raw frames (*/*/image_02/data/*) found")
+        return pairs
+
+    def __len__(self) -> int:
+        return len(self.pairs)
+
+    def calib_for(self, rel_left: str) -> dict:
+        date_dir = self.root / Path(rel_left).parts[0]
+        if date_dir not in self._calib_cache:
+            self._calib_cache[date_dir] = read_kitti_raw_calib(date_dir)
+        return self._calib_cache[date_dir]
+
+    def __getitem__(self, index: int) -> StereoSample:
+        if not -len(self) <= index < len(self):
+            raise IndexError(index)
+        rel_left, rel_right = self.pairs[index]
+        left_path = resolve_image(self.root / rel_left)
+        left = read_image_rgb(left_path)
+        right = read_image_rgb(resolve_image(self.root / rel_right))
+        if right.shape != left.shape:
+            raise SVSError(f"{self.root / rel_right}: size {right.shape[1]}x{right.shape[0]} differs "
+                           f"from the left image {left.shape[1]}x{left.shape[0]}")
+        h, w = left.shape[:2]
+        calib = self.calib_for(rel_left)
+        # The P matrices refer to the rectified size; a resized copy of the drive gets scaled.
+        camera = kitti_camera(calib, *calib["image_size_wh"])
+        if (w, h) != calib["image_size_wh"]:
+            camera = camera.resized(w, h)
+        sample = StereoSample(left=left, right=right, camera=camera, source_id=self.ids[index],
+                              meta={"dataset": "kitti_raw", "left_path": str(left_path),
+                                    "camera_source": "calib"})
+        if self.with_depth:
+            velo = velodyne_path_for(left_path)
+            depth = velodyne_depth(read_velodyne(velo), calib, *calib["image_size_wh"])
+            if (w, h) != calib["image_size_wh"]:
+                # nearest, values unchanged: depth does not scale with the image
+                depth = cv2.resize(depth, (w, h), interpolation=cv2.INTER_NEAREST_EXACT)
+            sample.depth_m = depth
+            sample.valid = depth > 0
+            sample.disparity_px = depth_to_disparity(depth, camera.fx, camera.baseline_m)
+            sample.meta["velodyne_path"] = str(velo)
+        return sample
