@@ -88,15 +88,17 @@ class SVSConfig:
 PRESETS: dict[str, SVSConfig] = {
     # SPEC sections 2-3: 640x192 VSN with the fc top, D = 65; 1280x384 DispFullNet.
     "paper": SVSConfig(preset="paper"),
-    # Trains on 2 CPU cores: 320x96 VSN, D = 33 (the paper's 0.1 x width range), a conv
-    # top; the SMN at 640x192 with narrow channels and a correlation range that covers
-    # 2x the VSN's range at 1/4 resolution.
+    # Trains on 2 CPU cores; about 3x OpenCV SGBM's time per 640x192 frame on 2 cores
+    # (benchmarks/bench_models.py): 320x96 VSN, D = 33 (the paper's 0.1 x width range), a
+    # conv top, 12-channel branches; the SMN at 640x192 with narrow channels (on CPU the
+    # full-resolution levels are memory-bound) and a correlation range that covers the
+    # VSN's range (16 px at 1/4 of 640) with margin.
     "tiny": SVSConfig(
         preset="tiny",
-        vsn=VSNConfig(width=320, height=96, num_disparities=33, vgg_channels=(16, 32, 64, 96, 128),
-                      branch_channels=32, top="conv", fc_channels=0),
-        smn=SMNConfig(encoder_channels=(16, 32, 64, 96, 128, 192), redir_channels=16,
-                      decoder_channels=(96, 64, 32, 16, 16, 8), max_displacement=20),
+        vsn=VSNConfig(width=320, height=96, num_disparities=33, vgg_channels=(8, 16, 32, 48, 64),
+                      branch_channels=12, top="conv", fc_channels=0),
+        smn=SMNConfig(encoder_channels=(8, 16, 32, 48, 64, 96), redir_channels=8,
+                      decoder_channels=(48, 32, 24, 16, 8, 4), max_displacement=20),
     ),
 }
 

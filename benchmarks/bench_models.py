@@ -1,0 +1,190 @@
+"""Benchmark the networks against OpenCV's block matchers, in one process.
+
+    python benchmarks/bench_models.py [--repeats 10] [--threads 2] [--skip-paper]
+
+For each preset (tiny, paper): the VSN at its size, the SMN at 2x that size and the whole
+pipeline (``SVSPipeline.predict`` on a 1242x375 KITTI-sized
+frame: resizing, both networks, the protocol's post-processing), in float32 and under
+bfloat16 autocast; OpenCV StereoBM / StereoSGBM (numDisparities 64, blockSize 5, default
+and 3-way modes) on a pair of the tiny SMN's size (640x192). Calls are interleaved round
+by round so that a busy machine slows every row alike; times are medians (min beside).
+Prints a markdown table with parameters, GFLOP (torch's FlopCounterMode: convolutions and
+matrix products), peak allocator memory and the ratio to SGBM.
+
+On a shared machine set ``OMP_WAIT_POLICY=PASSIVE``: with busy-waiting OpenMP threads that
+get preempted, multi-threaded torch runs several times slower than single-threaded.
+"""
+
+from __future__ import annotations
+
+import argparse
+import platform
+import sys
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from _timing import MEMORY_METHOD, mib, peak_memory_bytes, time_call  # noqa: E402
+
+from svs_model.config import get_preset  # noqa: E402
+from svs_model.networks import SVSNet  # noqa: E402
+from svs_model.pipeline import SVSPipeline  # noqa: E402
+
+FRAME_WH = (1242, 375)
+
+
+def textured_pair(
+    width: int, height: int, shift_px: int = 8, seed: int = 0
+) -> tuple[np.ndarray, np.ndarray]:
+    """A blurred-noise RGB pair, the right view shifted by ``shift_px`` (uint8, H x W x 3)."""
+    import cv2
+
+    rng = np.random.default_rng(seed)
+    left = cv2.GaussianBlur(
+        rng.integers(0, 256, (height, width + shift_px, 3), np.uint8), (3, 3), 0
+    )
+    return np.ascontiguousarray(left[:, shift_px:]), np.ascontiguousarray(left[:, :width])
+
+
+def gflop(fn: Callable[[], object]) -> float:
+    from torch.utils.flop_counter import FlopCounterMode
+
+    counter = FlopCounterMode(display=False)
+    with counter:
+        fn()
+    return counter.get_total_flops() / 1e9
+
+
+def n_params(module: torch.nn.Module) -> int:
+    return sum(p.numel() for p in module.parameters())
+
+
+def interleaved(
+    fns: dict[str, Callable[[], object]], repeats: int
+) -> dict[str, tuple[float, float]]:
+    """{name: (median ms, min ms)} with the calls taken round-robin, one warm-up round."""
+    samples: dict[str, list[float]] = {k: [] for k in fns}
+    for fn in fns.values():
+        time_call(fn, repeats=1, warmup=1)
+    for _ in range(repeats):
+        for k, fn in fns.items():
+            samples[k].append(time_call(fn, repeats=1, warmup=0).median_ms)
+    return {k: (float(np.median(v)), float(np.min(v))) for k, v in samples.items()}
+
+
+def model_rows(preset: str) -> tuple[dict, dict]:
+    """(callables, info) for one preset: vsn / smn / model / pipeline, fp32 and bf16."""
+    torch.manual_seed(0)
+    cfg = get_preset(preset)
+    model = SVSNet(cfg).eval().to(memory_format=torch.channels_last)
+    (w, h), (sw, sh) = cfg.vsn_size_wh, cfg.smn_size_wh
+    cl = torch.channels_last
+    left_vsn = torch.rand(1, 3, h, w).contiguous(memory_format=cl)
+    left_smn = torch.rand(1, 3, sh, sw).contiguous(memory_format=cl)
+    right_smn = torch.rand(1, 3, sh, sw).contiguous(memory_format=cl)
+    frame = textured_pair(*FRAME_WH)[0]
+    fns, info = {}, {}
+    for precision in ("fp32", "bf16"):
+        bf16 = precision == "bf16"
+
+        def run(f, bf16=bf16):
+            def call():
+                with (
+                    torch.inference_mode(),
+                    torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16),
+                ):
+                    return f()
+
+            return call
+
+        pipe = SVSPipeline(
+            model=model, config=cfg, info={}, device=torch.device("cpu"), precision=precision
+        )
+        rows = {
+            f"{preset} VSN {w}x{h}": (run(lambda: model.synthesize(left_vsn)), model.vsn),
+            f"{preset} SMN {sw}x{sh}": (run(lambda: model.match(left_smn, right_smn)), model.smn),
+            f"{preset} pipeline ({FRAME_WH[0]}x{FRAME_WH[1]} in)": (
+                lambda p=pipe: p.predict(frame),
+                model,
+            ),
+        }
+        for name, (fn, module) in rows.items():
+            key = f"{name} {precision}"
+            fns[key] = fn
+            if not bf16:
+                info[key] = {
+                    "params": n_params(module),
+                    "gflop": gflop(fn),
+                    "peak": mib(peak_memory_bytes(fn)),
+                }
+            else:
+                info[key] = {"params": n_params(module), "gflop": None, "peak": None}
+    return fns, info
+
+
+def opencv_rows(width: int, height: int) -> dict[str, Callable[[], object]]:
+    import cv2
+
+    left, right = (cv2.cvtColor(x, cv2.COLOR_RGB2GRAY) for x in textured_pair(width, height))
+    p1, p2 = 8 * 25, 32 * 25
+    sgbm = cv2.StereoSGBM_create(0, 64, 5, P1=p1, P2=p2)
+    sgbm3 = cv2.StereoSGBM_create(0, 64, 5, P1=p1, P2=p2, mode=cv2.STEREO_SGBM_MODE_SGBM_3WAY)
+    bm = cv2.StereoBM_create(64, 15)
+    return {
+        f"OpenCV StereoSGBM {width}x{height}": lambda: sgbm.compute(left, right),
+        f"OpenCV StereoSGBM 3-way {width}x{height}": lambda: sgbm3.compute(left, right),
+        f"OpenCV StereoBM {width}x{height}": lambda: bm.compute(left, right),
+    }
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    parser.add_argument("--repeats", type=int, default=10)
+    parser.add_argument("--paper-repeats", type=int, default=2)
+    parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument(
+        "--skip-paper", action="store_true", help="skip the (slow, ~330M-parameter) paper preset"
+    )
+    args = parser.parse_args()
+    import cv2
+
+    torch.set_num_threads(args.threads)
+    cv2.setNumThreads(args.threads)
+    sw, sh = get_preset("tiny").smn_size_wh
+    cv_fns = opencv_rows(sw, sh)
+    tiny_fns, info = model_rows("tiny")
+    times = interleaved({**cv_fns, **tiny_fns}, args.repeats)
+    if not args.skip_paper:
+        paper_fns, paper_info = model_rows("paper")
+        info.update(paper_info)
+        # the paper rows take seconds each: fewer rounds, SGBM re-timed alongside
+        paper_times = interleaved({**cv_fns, **paper_fns}, args.paper_repeats)
+        times.update({k: v for k, v in paper_times.items() if k in paper_fns})
+    sgbm = times[f"OpenCV StereoSGBM {sw}x{sh}"][0]
+    sgbm3 = times[f"OpenCV StereoSGBM 3-way {sw}x{sh}"][0]
+
+    print(
+        f"torch {torch.__version__}, opencv {cv2.__version__}, {platform.processor() or platform.machine()}, "
+        f"{args.threads} threads; {args.repeats} interleaved rounds (paper {args.paper_repeats}); "
+        f"memory: {MEMORY_METHOD}\n"
+    )
+    print("| what | params | GFLOP | median ms | min ms | peak MiB | / SGBM | / SGBM 3-way |")
+    print("|---|---:|---:|---:|---:|---:|---:|---:|")
+    for name, (med, lo) in times.items():
+        row = info.get(name, {})
+        params = f"{row['params'] / 1e6:.2f}M" if row.get("params") else "-"
+        flops = f"{row['gflop']:.2f}" if row.get("gflop") is not None else "-"
+        peak = f"{row['peak']:.0f}" if row.get("peak") is not None else "-"
+        print(
+            f"| {name} | {params} | {flops} | {med:.1f} | {lo:.1f} | {peak} | {med / sgbm:.2f} | {med / sgbm3:.2f} |"
+        )
+
+
+if __name__ == "__main__":
+    main()

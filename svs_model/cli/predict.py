@@ -1,0 +1,119 @@
+"""``svs predict``: disparity, depth, the synthetic right view and P for each image."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from svs_model.errors import SVSError
+
+MODE_HELP = "svs (synthesise the right view) | stereo_gt_right (match the real --right) | prob_disp (VSN only)"
+
+
+def camera_for(image_wh: tuple[int, int], calib: Path | None, intrinsics: list[float | None]):
+    """(camera, note): from --calib, from --fx/--fy/--cx/--cy/--baseline, else KITTI's."""
+    from svs_model.camera import Camera, kitti_default_camera
+
+    width, height = image_wh
+    given = [v is not None for v in intrinsics]
+    if calib is not None and any(given):
+        raise SVSError("give either --calib or --fx/--fy/--cx/--cy/--baseline, not both")
+    if calib is not None:
+        from svs_model.data.calib import camera_from_calib
+
+        return camera_from_calib(calib, width, height), None
+    if any(given):
+        if not all(given):
+            raise SVSError("--fx, --fy, --cx, --cy and --baseline must be given together")
+        fx, fy, cx, cy, baseline = intrinsics
+        if fx <= 0 or fy <= 0 or baseline <= 0:
+            raise SVSError("--fx, --fy and --baseline must be positive")
+        return Camera(fx, fy, cx, cy, baseline, width, height), None
+    note = (f"no calibration given: depth uses KITTI's camera (fx 721.5 px, baseline 0.533 m) "
+            f"scaled to {width}x{height}")
+    return kitti_default_camera(width, height), note
+
+
+def write_outputs(out_dir: Path, stem: str, pred) -> list[Path]:
+    """The per-image files (all written atomically)."""
+    import numpy as np
+
+    from svs_model.colormaps import colorize_disparity
+    from svs_model.io_utils import save_npy, write_image_rgb
+
+    paths = {
+        "disparity_npy": out_dir / f"{stem}_disparity.npy",
+        "disparity_png": out_dir / f"{stem}_disparity.png",
+        "right_view": out_dir / f"{stem}_right_view.png",
+        "prob_volume": out_dir / f"{stem}_prob_volume.npy",
+        "prob_disparity": out_dir / f"{stem}_prob_disparity.npy",
+    }
+    save_npy(paths["disparity_npy"], pred.disparity_px.astype(np.float32))
+    write_image_rgb(paths["disparity_png"], colorize_disparity(pred.disparity_px))
+    write_image_rgb(paths["right_view"], pred.right_view)
+    save_npy(paths["prob_volume"], pred.prob_volume.astype(np.float16))
+    save_npy(paths["prob_disparity"], pred.prob_disparity.astype(np.float32))
+    if pred.depth_m is not None:
+        paths["depth"] = out_dir / f"{stem}_depth.npy"
+        save_npy(paths["depth"], pred.depth_m.astype(np.float32))
+    return list(paths.values())
+
+
+def predict(
+    images: Annotated[list[Path], typer.Argument(help="Left images (any size; resized to the network's).")],
+    out: Annotated[Path, typer.Option(help="Output folder.")],
+    checkpoint: Annotated[str, typer.Option(help="Checkpoint folder or shipped name.")] = "tiny-e2e",
+    right: Annotated[list[Path] | None, typer.Option(help="Real right view(s), one per image "
+                                                          "(mode stereo_gt_right).")] = None,
+    mode: Annotated[str, typer.Option(help=MODE_HELP)] = "svs",
+    calib: Annotated[Path | None, typer.Option(help="KITTI raw / object, Middlebury calib or camera.json.")] = None,
+    fx: Annotated[float | None, typer.Option(help="Focal length x (px, of the input image).")] = None,
+    fy: Annotated[float | None, typer.Option(help="Focal length y (px).")] = None,
+    cx: Annotated[float | None, typer.Option(help="Principal point x (px).")] = None,
+    cy: Annotated[float | None, typer.Option(help="Principal point y (px).")] = None,
+    baseline: Annotated[float | None, typer.Option(help="Stereo baseline (m).")] = None,
+    device: Annotated[str, typer.Option(help="torch device.")] = "cpu",
+) -> None:
+    """Predict disparity (px, original resolution) and metric depth for each image.
+
+    Writes <stem>_disparity.npy/.png, <stem>_depth.npy, <stem>_right_view.png,
+    <stem>_prob_volume.npy (float16, D x h x w) and <stem>_prob_disparity.npy to --out.
+    """
+    from svs_model.io_utils import read_image_rgb
+    from svs_model.pipeline import load_pipeline
+    from svs_model.prediction import MODES
+
+    if mode not in MODES:
+        raise SVSError(f"--mode must be one of {', '.join(MODES)}, got {mode!r}")
+    rights = list(right or [])
+    if mode == "stereo_gt_right" and len(rights) != len(images):
+        raise SVSError(f"--mode stereo_gt_right needs one --right per image ({len(images)} images, "
+                       f"{len(rights)} --right)")
+    if mode != "stereo_gt_right" and rights:
+        raise SVSError("--right is only used with --mode stereo_gt_right")
+    stems = [p.stem for p in images]
+    if len(set(stems)) != len(stems):
+        raise SVSError("two input images share a file name stem; their outputs would collide")
+    if out.exists() and not out.is_dir():
+        raise SVSError(f"{out}: --out exists and is not a folder")
+    lefts = [read_image_rgb(p) for p in images]  # fail on a bad file before loading the model
+    right_images = [read_image_rgb(p) for p in rights]
+    pipe = load_pipeline(checkpoint, preset=None, device=device)
+    intrinsics = [fx, fy, cx, cy, baseline]
+    noted = False
+    for i, (path, left) in enumerate(zip(images, lefts, strict=True)):
+        cam, note = camera_for((left.shape[1], left.shape[0]), calib, intrinsics)
+        if note and not noted:
+            typer.echo(note)
+            noted = True
+        r = right_images[i] if right_images else None
+        if r is not None and r.shape != left.shape:
+            raise SVSError(f"{rights[i]}: right view is {r.shape[1]}x{r.shape[0]}, "
+                           f"left {path} is {left.shape[1]}x{left.shape[0]}")
+        pred = pipe.predict(left, right=r, camera=cam, mode=mode)
+        write_outputs(out, path.stem, pred)
+        d = pred.disparity_px
+        typer.echo(f"{path.name}: disparity {d.min():.1f}..{d.max():.1f} px, "
+                   f"{pred.timings_ms['total']:.0f} ms -> {out / path.stem}_*")

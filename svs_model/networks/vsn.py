@@ -1,0 +1,118 @@
+"""View synthesis network (SPEC section 2): Deep3D with the SVS changes.
+
+left RGB [0, 1] -> VGG16 taps pool1..pool5 -> five branches, each upsampled to half the
+input size by a bilinear-initialised grouped deconvolution -> sum -> x2 deconv -> two
+convs -> softmax over D disparities = P -> selection layer -> right view.
+"""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from svs_model.config import VSNConfig
+from svs_model.errors import SVSError
+from svs_model.networks.layers import bilinear_deconv, conv_relu
+from svs_model.networks.vgg import VGG_MEAN_BGR, VGG16Features
+from svs_model.ops import primitive_disparity, selection
+
+# (kernel, stride, padding) of the deconv that brings pool_k (1 / 2^k) to 1 / 2 resolution.
+BRANCH_DECONVS = ((1, 1, 0), (4, 2, 1), (8, 4, 2), (16, 8, 4), (32, 16, 8))
+
+
+def rgb01_to_vgg(x: torch.Tensor) -> torch.Tensor:
+    """(B, 3, H, W) RGB in [0, 1] -> BGR 0..255 minus the VGG mean (Caffe convention)."""
+    mean = x.new_tensor(VGG_MEAN_BGR).view(1, 3, 1, 1)
+    return x.flip(1) * 255.0 - mean
+
+
+def vgg_to_rgb01(x: torch.Tensor) -> torch.Tensor:
+    """Inverse of ``rgb01_to_vgg`` (no clamping: gradients stay intact)."""
+    mean = x.new_tensor(VGG_MEAN_BGR).view(1, 3, 1, 1)
+    return ((x + mean) / 255.0).flip(1)
+
+
+class FcTop(nn.Module):
+    """The paper's pool5 branch: fc + ReLU + dropout, fc + ReLU + dropout, fc -> reshape.
+
+    (B, C5, h/32, w/32) -> (B, branch_channels, h/32, w/32); tied to the input size.
+    """
+
+    def __init__(self, in_ch: int, grid_hw: tuple[int, int], hidden: int, out_ch: int) -> None:
+        super().__init__()
+        self.grid_hw = grid_hw
+        self.out_ch = out_ch
+        gh, gw = grid_hw
+        self.fc = nn.Sequential(
+            nn.Flatten(),
+            nn.Linear(in_ch * gh * gw, hidden), nn.ReLU(inplace=True), nn.Dropout(0.5),
+            nn.Linear(hidden, hidden), nn.ReLU(inplace=True), nn.Dropout(0.5),
+            nn.Linear(hidden, out_ch * gh * gw), nn.ReLU(inplace=True),
+        )
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.fc(x).view(x.shape[0], self.out_ch, *self.grid_hw)
+
+
+class ViewSynthesisNet(nn.Module):
+    """forward(left01 (B, 3, h, w) RGB in [0, 1]) -> dict:
+        prob: (B, D, h, w) softmax over disparities 0..D-1 (VSN pixels),
+        right: (B, 3, h, w) synthetic right view, RGB [0, 1] (not clamped),
+        prob_disparity: (B, 1, h, w) sum_d d * P_d in VSN pixels.
+    h, w must be multiples of 32; the fc top additionally needs exactly (cfg.height, cfg.width).
+    """
+
+    def __init__(self, cfg: VSNConfig) -> None:
+        super().__init__()
+        if cfg.top not in ("fc", "conv"):
+            raise SVSError(f"VSN top must be 'fc' or 'conv', got {cfg.top!r}")
+        if cfg.width % 32 or cfg.height % 32:
+            raise SVSError(f"VSN size must be a multiple of 32, got {cfg.width}x{cfg.height}")
+        self.cfg = cfg
+        c = cfg.branch_channels
+        self.backbone = VGG16Features(tuple(cfg.vgg_channels))
+        self.branches = nn.ModuleList(
+            nn.Sequential(conv_relu(ch, c, 3, cfg.batchnorm), conv_relu(c, c, 3, cfg.batchnorm))
+            for ch in cfg.vgg_channels[:4]
+        )
+        if cfg.top == "fc":
+            self.top = FcTop(cfg.vgg_channels[4], (cfg.height // 32, cfg.width // 32), cfg.fc_channels, c)
+        else:
+            self.top = nn.Sequential(conv_relu(cfg.vgg_channels[4], c), conv_relu(c, c))
+        self.branch_up = nn.ModuleList(bilinear_deconv(c, k, s, p) for k, s, p in BRANCH_DECONVS)
+        self.head_up = bilinear_deconv(c, 4, 2, 1)
+        self.head = nn.Sequential(conv_relu(c, c), nn.Conv2d(c, cfg.num_disparities, 3, padding=1))
+
+    def check_input(self, left01: torch.Tensor) -> None:
+        if left01.ndim != 4 or left01.shape[1] != 3:
+            raise SVSError(f"VSN input must be (B, 3, h, w), got {tuple(left01.shape)}")
+        h, w = left01.shape[-2:]
+        if self.cfg.top == "fc" and (h, w) != (self.cfg.height, self.cfg.width):
+            raise SVSError(f"this VSN has the fc top sized for {self.cfg.width}x{self.cfg.height}; "
+                           f"got input {w}x{h}")
+        if h % 32 or w % 32:
+            raise SVSError(f"VSN input size must be a multiple of 32, got {w}x{h}")
+
+    def probabilities(self, image_vgg: torch.Tensor) -> torch.Tensor:
+        """(B, 3, h, w) Caffe-normalised image -> (B, D, h, w) disparity probabilities."""
+        pools = self.backbone(image_vgg)
+        feats = [branch(p) for branch, p in zip(self.branches, pools[:4], strict=True)]
+        feats.append(self.top(pools[4]))
+        summed = sum(up(f) for up, f in zip(self.branch_up, feats, strict=True))
+        x = self.head[0](torch.relu(self.head_up(torch.relu(summed))))
+        # The D-channel logits in NCHW (the softmax over channels and the selection are
+        # several times slower on channels_last), in float32 also under bf16 autocast.
+        last = self.head[1]
+        logits = F.conv2d(x.contiguous(), last.weight.contiguous(), last.bias, padding=1).float()
+        return torch.softmax(logits, dim=1)
+
+    def forward(self, left01: torch.Tensor) -> dict[str, torch.Tensor]:
+        self.check_input(left01)
+        image_vgg = rgb01_to_vgg(left01)
+        prob = self.probabilities(image_vgg)
+        # Selection on the mean-subtracted image: columns past the edge read the mean colour.
+        # (contiguous: the op's loops over d are slow on channels_last tensors)
+        prob = prob.contiguous()
+        right_vgg = selection(prob, image_vgg.contiguous(), padding=self.cfg.padding)
+        return {"prob": prob, "right": vgg_to_rgb01(right_vgg), "prob_disparity": primitive_disparity(prob)}

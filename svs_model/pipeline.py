@@ -1,0 +1,215 @@
+"""Inference: any image size in, a complete ``Prediction`` out (SPEC section 5 protocol).
+
+The whole image is resized (no crop) to the VSN size and to the SMN size (2x); the
+predicted disparity is resized (nearest) back to the original size and multiplied by
+W_orig / W_net so that it is in original-image pixels; depth = fx * B / disparity.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from dataclasses import dataclass, replace
+
+import cv2
+import numpy as np
+import torch
+
+from svs_model.camera import Camera
+from svs_model.checkpoint import (
+    SHIPPED_DIR,
+    checkpoint_config,
+    checkpoint_preset,
+    load_checkpoint,
+    load_parts_from,
+)
+from svs_model.config import SVSConfig, get_preset
+from svs_model.errors import SVSError
+from svs_model.geometry import disparity_to_depth, resize_disparity
+from svs_model.networks.svsnet import SVSNet
+from svs_model.prediction import MODES, Prediction
+
+MIN_SIZE_PX = 32
+DEFAULT_CHECKPOINT = "tiny-e2e"
+
+
+def check_image(image: np.ndarray, name: str = "image") -> np.ndarray:
+    """Validate an (H, W, 3) RGB image, uint8 or float in [0, 1]; returns it as uint8."""
+    if not isinstance(image, np.ndarray):
+        raise SVSError(f"{name}: expected a numpy array, got {type(image).__name__}")
+    if image.ndim != 3 or image.shape[2] != 3:
+        raise SVSError(f"{name}: expected an (H, W, 3) RGB image, got shape {image.shape}")
+    h, w = image.shape[:2]
+    if h < MIN_SIZE_PX or w < MIN_SIZE_PX:
+        raise SVSError(f"{name}: image is {w}x{h}, at least {MIN_SIZE_PX}x{MIN_SIZE_PX} needed")
+    if image.dtype == np.uint8:
+        return image
+    if not np.issubdtype(image.dtype, np.floating):
+        raise SVSError(f"{name}: expected uint8 or float pixels, got {image.dtype}")
+    if not np.isfinite(image).all():
+        raise SVSError(f"{name}: contains NaN or inf values")
+    if image.min() < 0.0 or image.max() > 1.0:
+        raise SVSError(f"{name}: float images must lie in [0, 1], got [{image.min():.3g}, {image.max():.3g}]")
+    return np.round(image * 255.0).astype(np.uint8)
+
+
+def resize_rgb(image: np.ndarray, width: int, height: int) -> np.ndarray:
+    """Area filter when shrinking, bilinear when enlarging."""
+    if (image.shape[1], image.shape[0]) == (width, height):
+        return image
+    shrink = width < image.shape[1] or height < image.shape[0]
+    return cv2.resize(image, (width, height), interpolation=cv2.INTER_AREA if shrink else cv2.INTER_LINEAR)
+
+
+def to_tensor(images: list[np.ndarray], device: torch.device) -> torch.Tensor:
+    """[(h, w, 3) uint8] -> (B, 3, h, w) float32 in [0, 1], channels_last like the model."""
+    batch = torch.from_numpy(np.stack(images)).to(device)
+    return batch.permute(0, 3, 1, 2).float().div_(255.0).contiguous(memory_format=torch.channels_last)
+
+
+def to_uint8_rgb(batch: torch.Tensor) -> np.ndarray:
+    """(B, 3, h, w) in [0, 1] -> (B, h, w, 3) uint8."""
+    return (batch.clamp(0, 1) * 255.0).round().byte().permute(0, 2, 3, 1).cpu().numpy()
+
+
+@dataclass
+class SVSPipeline:
+    """A loaded SVSNet plus the pre/post-processing around it.
+
+    Attributes: model (eval mode, channels_last), config (SVSConfig), info (checkpoint info
+    dicts), device, precision (``"fp32"``, or ``"bf16"``: convolutions under bfloat16
+    autocast, about 1e-2 px of disparity error, faster on CPUs with AMX / AVX512-BF16).
+    """
+
+    model: SVSNet
+    config: SVSConfig
+    info: dict
+    device: torch.device
+    precision: str = "fp32"
+
+    def predict(self, image_rgb_uint8: np.ndarray, right: np.ndarray | None = None,
+                camera: Camera | None = None, mode: str = "svs") -> Prediction:
+        """One frame. image: (H, W, 3) uint8 RGB (float in [0, 1] accepted); right: the real
+        right view (same size) for ``stereo_gt_right``; camera: of the original image
+        (rescaled if its size differs). Returns a Prediction with every field filled."""
+        return self.predict_batch([image_rgb_uint8], None if right is None else [right],
+                                  None if camera is None else [camera], mode)[0]
+
+    def predict_batch(self, images: list[np.ndarray], rights: list[np.ndarray] | None = None,
+                      cameras: list[Camera | None] | None = None, mode: str = "svs") -> list[Prediction]:
+        """Several frames through one batched forward (sizes may differ: each is resized)."""
+        t0 = time.perf_counter()
+        if mode not in MODES:
+            raise SVSError(f"mode must be one of {', '.join(MODES)}, got {mode!r}")
+        if not images:
+            return []
+        images = [check_image(im, f"image {i}") for i, im in enumerate(images)]
+        if mode == "stereo_gt_right":
+            if rights is None or len(rights) != len(images):
+                raise SVSError("mode 'stereo_gt_right' needs the real right view of every image (right=...)")
+            rights = [check_image(r, f"right view {i}") for i, r in enumerate(rights)]
+            for i, (im, r) in enumerate(zip(images, rights, strict=True)):
+                if r.shape != im.shape:
+                    raise SVSError(f"right view {i}: size {r.shape[1]}x{r.shape[0]} differs from the "
+                                   f"left image's {im.shape[1]}x{im.shape[0]}")
+        cameras = list(cameras) if cameras is not None else [None] * len(images)
+        if len(cameras) != len(images):
+            raise SVSError(f"got {len(cameras)} cameras for {len(images)} images")
+
+        (w, h), (sw, sh) = self.config.vsn_size_wh, self.config.smn_size_wh
+        left_vsn = to_tensor([resize_rgb(im, w, h) for im in images], self.device)
+        t1 = time.perf_counter()
+        autocast = torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=self.precision == "bf16")
+        with torch.inference_mode(), autocast:
+            vsn_out = self.model.synthesize(left_vsn)
+            t2 = time.perf_counter()
+            smn_out = None
+            if mode != "prob_disp":
+                left_smn = to_tensor([resize_rgb(im, sw, sh) for im in images], self.device)
+                if mode == "svs":
+                    right_smn = self.model.upsample(vsn_out["right"])
+                else:
+                    right_smn = to_tensor([resize_rgb(r, sw, sh) for r in rights], self.device)
+                smn_out = self.model.match(left_smn, right_smn)
+        t3 = time.perf_counter()
+
+        prob = vsn_out["prob"].float().cpu().numpy()
+        prob_disp = vsn_out["prob_disparity"][:, 0].float().cpu().numpy()
+        if mode == "stereo_gt_right":
+            right_views = np.stack([resize_rgb(r, w, h) for r in rights])
+        else:
+            right_views = to_uint8_rgb(vsn_out["right"])
+        if smn_out is not None:
+            net_disp = smn_out["disparity"][:, 0].float().cpu().numpy()
+            pyramids = [[lvl[i, 0].float().cpu().numpy() for lvl in smn_out["pyramid"]] for i in range(len(images))]
+        else:
+            net_disp, pyramids = prob_disp, [[] for _ in images]
+
+        preds = []
+        for i, im in enumerate(images):
+            ih, iw = im.shape[:2]
+            disparity_px = resize_disparity(net_disp[i], iw, ih)
+            cam = cameras[i]
+            if cam is not None and (cam.width, cam.height) != (iw, ih):
+                cam = cam.resized(iw, ih)
+            depth_m = None if cam is None else disparity_to_depth(disparity_px, cam.fx, cam.baseline_m)
+            preds.append(Prediction(
+                image=im, right_view=right_views[i], prob_volume=prob[i], prob_disparity=prob_disp[i],
+                disparity_px=disparity_px.astype(np.float32), pyramid=pyramids[i], camera=cam,
+                depth_m=depth_m, mode=mode, net_size_wh=(w, h), timings_ms={}))
+        t4 = time.perf_counter()
+        n = len(images)
+        timings = {"preprocess": (t1 - t0) * 1e3 / n, "vsn": (t2 - t1) * 1e3 / n,
+                   "smn": (t3 - t2) * 1e3 / n, "postprocess": (t4 - t3) * 1e3 / n,
+                   "total": (t4 - t0) * 1e3 / n}
+        for p in preds:
+            p.timings_ms = dict(timings)
+        return preds
+
+
+def load_pipeline(checkpoint_dir: str | None = None, preset: str | None = "tiny", device: str = "cpu",
+                  vsn_from: str | None = None, smn_from: str | None = None,
+                  precision: str = "fp32") -> SVSPipeline:
+    """Build the inference pipeline.
+
+    checkpoint_dir: a checkpoint folder or shipped name; None -> the shipped ``tiny-e2e``
+        when it exists (preset tiny), else random weights with a one-line warning.
+    preset: the preset the checkpoints must be for (None: take the checkpoint's).
+    vsn_from / smn_from: stage checkpoints whose VSN / SMN(+upsample) weights replace those
+        of ``checkpoint_dir`` (e.g. tiny-vsn + tiny-smn = "SVS without finetuning").
+    precision: ``"fp32"`` (default) or ``"bf16"`` (autocast; see SVSPipeline).
+    """
+    if precision not in ("fp32", "bf16"):
+        raise SVSError(f"precision must be 'fp32' or 'bf16', got {precision!r}")
+    try:
+        dev = torch.device(device)
+    except (RuntimeError, TypeError) as e:
+        raise SVSError(f"device {device!r} is not valid ({e})") from None
+    infos: dict = {}
+    if checkpoint_dir is None and vsn_from is None and smn_from is None:
+        if (preset in (None, "tiny")) and (SHIPPED_DIR / DEFAULT_CHECKPOINT / "config.json").is_file():
+            checkpoint_dir = DEFAULT_CHECKPOINT
+        else:
+            print(f"warning: no checkpoint given and no shipped {DEFAULT_CHECKPOINT}; using random "
+                  f"weights (preset {preset or 'tiny'})", file=sys.stderr)
+    if checkpoint_dir is not None:
+        model, infos["checkpoint"] = load_checkpoint(checkpoint_dir, preset=preset)
+    elif vsn_from is not None or smn_from is not None:
+        # Stage checkpoints only: each decides the config of the parts it brings.
+        cfg = get_preset(preset or checkpoint_preset(vsn_from or smn_from))
+        if vsn_from is not None:
+            cfg = replace(cfg, vsn=checkpoint_config(vsn_from).vsn)
+        if smn_from is not None:
+            smn_cfg = checkpoint_config(smn_from)
+            cfg = replace(cfg, smn=smn_cfg.smn, smn_scale=smn_cfg.smn_scale)
+        model = SVSNet(cfg)
+    else:
+        model = SVSNet(get_preset(preset or "tiny"))
+    preset = model.cfg.preset
+    if vsn_from is not None:
+        infos["vsn"] = load_parts_from(model, vsn_from, ("vsn",), preset=preset)
+    if smn_from is not None:
+        infos["smn"] = load_parts_from(model, smn_from, ("upsample", "smn"), preset=preset)
+    # channels_last: oneDNN's convolutions are ~1.5x faster on it for these narrow layers.
+    model = model.to(dev).to(memory_format=torch.channels_last).eval()
+    return SVSPipeline(model=model, config=model.cfg, info=infos, device=dev, precision=precision)
