@@ -1,0 +1,71 @@
+"""``svs eval``: run one method over a dataset and print the paper's tables for it."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+
+def eval_model(
+    dataset: Annotated[str, typer.Option(help="synth | kitti-eigen | kitti2015 | sceneflow | middlebury")] = "synth",
+    root: Annotated[Path | None, typer.Option(help="Dataset folder (synth: omit to render fresh test scenes, "
+                                                     "or a folder written by `svs synth`).")] = None,
+    checkpoint: Annotated[str | None, typer.Option(help="Checkpoint folder or shipped name "
+                                                           "(default tiny-e2e).")] = None,
+    method: Annotated[str, typer.Option(help="svs | prob_disp | stereo_gt_right | bm | sgbm")] = "svs",
+    cap: Annotated[int | None, typer.Option(help="Depth cap 80 or 50 m (default: both).")] = None,
+    crop: Annotated[str, typer.Option(help="Depth crop: garg | eigen | none.")] = "garg",
+    json_out: Annotated[Path | None, typer.Option("--json", help="Write the scores as JSON here.")] = None,
+    num: Annotated[int | None, typer.Option(help="Evaluate the first N frames (synth: render N scenes, "
+                                                    "default 40).")] = None,
+    size: Annotated[str, typer.Option(help="Synth scene size WxH.")] = "1242x375",
+    seed: Annotated[int, typer.Option(help="First synth test seed (>= 10000000).")] = 10_000_000,
+    split: Annotated[Path | None, typer.Option(help="kitti-eigen: the test list "
+                                                       "(default ROOT/eigen_test_files.txt).")] = None,
+    vsn_from: Annotated[str | None, typer.Option(help="Take the VSN weights from this checkpoint.")] = None,
+    smn_from: Annotated[str | None, typer.Option(help="Take the SMN weights from this checkpoint.")] = None,
+    preset: Annotated[str, typer.Option(help="Preset the checkpoints must be for.")] = "tiny",
+    batch_size: Annotated[int, typer.Option(help="Frames per network forward.")] = 4,
+    device: Annotated[str, typer.Option(help="torch device.")] = "cpu",
+) -> None:
+    """Evaluate a method on a dataset: the seven depth metrics per cap and D1 / EPE."""
+    import time
+
+    from svs_model import evaluation as ev
+
+    t0 = time.perf_counter()
+    ev.check_choice(dataset, ev.DATASETS, "--dataset")
+    ev.check_choice(method, ev.METHODS, "--method")
+    ev.check_choice(crop, ev.CROPS, "--crop")
+    caps = ev.check_caps(cap)
+    size_wh = ev.parse_size(size)
+    ev.check_test_seed(seed)
+    if batch_size < 1:
+        from svs_model.errors import SVSError
+
+        raise SVSError(f"--batch-size: need at least 1, got {batch_size}")
+    if json_out is not None:
+        ev.check_writable_file(json_out, "--json")
+    data = ev.open_dataset(dataset, root, num=num, seed=seed, size_wh=size_wh, split=split)
+
+    pipeline, ckpt_info = None, None
+    if method in ev.NETWORK_METHODS:
+        if checkpoint is None and vsn_from is None and smn_from is None:
+            checkpoint = "tiny-e2e"
+        pipeline = ev.load_method_pipeline(method, checkpoint, vsn_from, smn_from, preset=preset, device=device)
+        ckpt_info = {k: {"path": v.get("path"), "stage": v.get("stage"), "preset": v.get("preset")}
+                     for k, v in pipeline.info.items()}
+
+    scores = ev.evaluate(data, method, pipeline, caps=caps, crop=crop,
+                         depth=dataset in ev.DEPTH_DATASETS, batch_size=batch_size, progress=f"eval {method}")
+    label = method if checkpoint is None or method in ev.OPENCV_METHODS else f"{method} ({checkpoint})"
+    typer.echo(ev.eval_markdown(label, scores, caps), nl=False)
+    if json_out is not None:
+        report = {"dataset": dataset, "root": None if root is None else str(root), "method": method,
+                  "checkpoint": ckpt_info, "crop": crop, "caps": list(caps), **scores,
+                  "meta": {"seed": seed if dataset == "synth" and root is None else None,
+                           "size_wh": list(size_wh) if dataset == "synth" and root is None else None,
+                           "seconds": time.perf_counter() - t0}}
+        ev.write_json(json_out, report)

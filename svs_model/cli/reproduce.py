@@ -1,0 +1,37 @@
+"""``svs reproduce``: the paper's tables in miniature on fresh SVS-Synth test scenes."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+
+def reproduce(
+    out: Annotated[Path, typer.Option(help="Output folder: reproduce.md, reproduce.json, figures/*.png.")],
+    seed: Annotated[int, typer.Option(help="First test-scene seed (>= 10000000).")] = 10_000_000,
+    num: Annotated[int, typer.Option(help="Number of fresh test scenes.")] = 40,
+    checkpoints: Annotated[Path | None, typer.Option(help="Folder holding tiny-vsn/, tiny-smn/, tiny-e2e/ "
+                                                          "(default: the shipped checkpoints).")] = None,
+    size: Annotated[str, typer.Option(help="Scene size WxH.")] = "1242x375",
+    real_data: Annotated[Path | None, typer.Option(help="Real frames folder (default ../shared/data/real "
+                                                        "from the cwd or the repo, when present).")] = None,
+    no_real: Annotated[bool, typer.Option("--no-real", help="Skip the real frames.")] = False,
+    preset: Annotated[str, typer.Option(help="Preset of the checkpoints.")] = "tiny",
+    crop: Annotated[str, typer.Option(help="Depth crop: garg | eigen | none.")] = "garg",
+    figures: Annotated[int, typer.Option(help="Scenes to draw figure panels for.")] = 2,
+    batch_size: Annotated[int, typer.Option(help="Frames per network forward.")] = 4,
+    device: Annotated[str, typer.Option(help="torch device.")] = "cpu",
+) -> None:
+    """Render N test scenes and print the analogues of the paper's Tables 1-4."""
+    from svs_model import evaluation as ev
+    from svs_model.reproduce import reproduce as run_reproduce
+
+    _, markdown = run_reproduce(Path(out), num=num, seed=seed, size_wh=ev.parse_size(size),
+                                checkpoints=checkpoints, real_data=real_data, use_real=not no_real,
+                                preset=preset, crop=crop, batch_size=batch_size,
+                                figure_scenes=max(0, figures), device=device)
+    typer.echo(markdown, nl=False)
+    typer.echo(f"wrote {Path(out) / 'reproduce.md'}, {Path(out) / 'reproduce.json'}, {Path(out) / 'figures'}/",
+               err=True)

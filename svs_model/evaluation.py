@@ -1,0 +1,638 @@
+"""Run a method (the SVS pipeline in one of its modes, or OpenCV BM / SGBM) over a dataset
+and score its predictions with the paper's protocol (SPEC section 5).
+
+Scores are accumulated frame by frame (``ScoreAccumulator``), so a long test set never
+holds more than one batch of images and predictions in memory, and one prediction can be
+scored for several tables at once (``svs reproduce``)."""
+
+from __future__ import annotations
+
+import math
+import re
+from collections.abc import Callable, Iterator, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from svs_model.camera import Camera
+from svs_model.data.sample import StereoSample
+from svs_model.errors import SVSError
+
+METHODS = ("svs", "prob_disp", "stereo_gt_right", "bm", "sgbm")
+NETWORK_METHODS = ("svs", "prob_disp", "stereo_gt_right")
+OPENCV_METHODS = ("bm", "sgbm")
+DATASETS = ("synth", "kitti-eigen", "kitti2015", "sceneflow", "middlebury")
+# Datasets whose ground truth is metric depth of a KITTI-like driving camera; the 0-80 m and
+# 1-50 m caps mean nothing on Scene Flow's (fx=1050, B=1) or Middlebury's indoor scenes.
+DEPTH_DATASETS = ("synth", "kitti-eigen", "kitti2015")
+DEPTH_KEYS = ("abs_rel", "sq_rel", "rmse", "rmse_log", "a1", "a2", "a3")
+STEREO_KEYS = ("d1_bg", "d1_fg", "d1_all", "epe")
+# cap (m) -> (min_depth_m, max_depth_m) of the protocol.
+CAPS: dict[int, tuple[float, float]] = {80: (1e-3, 80.0), 50: (1.0, 50.0)}
+CROPS = ("garg", "eigen", "none")
+# Seeds at or above this are reserved for SVS-Synth test scenes; training uses lower ones.
+TEST_SEED_BASE = 10_000_000
+DEFAULT_SIZE_WH = (1242, 375)
+
+
+# ---------------------------------------------------------------------------------------
+# Small parsers shared by the CLIs
+# ---------------------------------------------------------------------------------------
+
+def parse_size(text: str, option: str = "--size") -> tuple[int, int]:
+    """``"1242x375"`` -> (1242, 375)."""
+    m = re.fullmatch(r"\s*(\d+)\s*[xX]\s*(\d+)\s*", text or "")
+    if not m or int(m.group(1)) < 32 or int(m.group(2)) < 32:
+        raise SVSError(f"{option}: expected WIDTHxHEIGHT with both >= 32 (e.g. 1242x375), got {text!r}")
+    return int(m.group(1)), int(m.group(2))
+
+
+def check_choice(value: str, choices: Sequence[str], option: str) -> str:
+    if value not in choices:
+        raise SVSError(f"{option}: unknown value {value!r}; choose one of {', '.join(choices)}")
+    return value
+
+
+def check_test_seed(seed: int, option: str = "--seed") -> int:
+    if seed < TEST_SEED_BASE:
+        raise SVSError(f"{option}: {seed} is a training seed; test scenes use seeds >= {TEST_SEED_BASE}")
+    return seed
+
+
+def check_caps(cap: int | None) -> tuple[int, ...]:
+    """``--cap`` value -> the caps to report (both when not given)."""
+    if cap is None:
+        return tuple(CAPS)
+    if cap not in CAPS:
+        raise SVSError(f"--cap: expected 80 or 50, got {cap}")
+    return (cap,)
+
+
+# ---------------------------------------------------------------------------------------
+# Datasets
+# ---------------------------------------------------------------------------------------
+
+class SynthTestScenes:
+    """``num`` fresh SVS-Synth test scenes rendered on demand from seeds seed, seed+1, ...
+
+    Each item is a ``StereoSample`` (left, right, dense disparity and depth, obj_map,
+    camera) at ``size_wh``; scenes are rendered lazily so a long set never sits in memory.
+    """
+
+    def __init__(self, num: int, seed: int = TEST_SEED_BASE, size_wh: tuple[int, int] = DEFAULT_SIZE_WH,
+                 mode: str = "driving") -> None:
+        if num < 1:
+            raise SVSError(f"--num: need at least 1 scene, got {num}")
+        self.num, self.seed, self.size_wh, self.mode = int(num), int(seed), size_wh, mode
+        self.ids = [f"svs-synth/{self.seed + i}" for i in range(self.num)]
+
+    def __len__(self) -> int:
+        return self.num
+
+    def __getitem__(self, i: int) -> StereoSample:
+        from svs_model.data.synth import SynthOptions, render_scene, scene_to_sample
+
+        if not 0 <= i < self.num:
+            raise IndexError(i)
+        # The GT is the exact dense depth; the simulated Velodyne sweep would only cost time.
+        scene = render_scene(self.seed + i, width=self.size_wh[0], height=self.size_wh[1], mode=self.mode,
+                             options=SynthOptions(lidar=False))
+        sample = scene_to_sample(scene)
+        sample.source_id = sample.source_id or self.ids[i]
+        sample.meta.setdefault("dataset", "synth")
+        return sample
+
+
+class Subset:
+    """The first ``num`` items of a dataset (``--num``)."""
+
+    def __init__(self, dataset, num: int | None) -> None:
+        self.dataset = dataset
+        self.num = len(dataset) if num is None else min(int(num), len(dataset))
+        self.ids = list(getattr(dataset, "ids", range(len(dataset))))[: self.num]
+
+    def __len__(self) -> int:
+        return self.num
+
+    def __getitem__(self, i: int) -> StereoSample:
+        if not 0 <= i < self.num:
+            raise IndexError(i)
+        return self.dataset[i]
+
+
+def detect_synth_layout(root: Path) -> str:
+    """Which ``svs synth`` layout a folder holds: ``kitti-raw``, ``kitti2015`` or ``sceneflow``."""
+    if (root / "eigen_test_files.txt").is_file():
+        return "kitti-raw"
+    if (root / "training" / "image_2").is_dir() or (root / "image_2").is_dir():
+        return "kitti2015"
+    if (root / "frames_cleanpass").is_dir():
+        return "sceneflow"
+    raise SVSError(f"{root}: not an `svs synth` folder (expected eigen_test_files.txt, "
+                   "training/image_2/ or frames_cleanpass/)")
+
+
+def find_split_file(root: Path, split: Path | None) -> Path:
+    """The Eigen test list: ``split`` if given, else ROOT/eigen_test_files.txt."""
+    if split is not None:
+        if not Path(split).is_file():
+            raise SVSError(f"{split}: split file not found (--split)")
+        return Path(split)
+    for cand in (root / "eigen_test_files.txt", root / "splits" / "eigen_test_files.txt"):
+        if cand.is_file():
+            return cand
+    raise SVSError(f"{root}: eigen_test_files.txt not found (give the Eigen list with --split)")
+
+
+def open_dataset(name: str, root: Path | None, num: int | None = None, seed: int = TEST_SEED_BASE,
+                 size_wh: tuple[int, int] = DEFAULT_SIZE_WH, split: Path | None = None):
+    """The evaluation set ``name`` as a sequence of ``StereoSample`` (first ``num`` items).
+
+    ``synth`` without a root renders ``num`` (default 40) fresh test scenes; with a root it
+    reads any layout ``svs synth`` writes. The other names read their real-data layouts.
+    """
+    check_choice(name, DATASETS, "--dataset")
+    if name == "synth" and root is None:
+        return SynthTestScenes(40 if num is None else num, seed=seed, size_wh=size_wh)
+    if root is None:
+        raise SVSError(f"--root: --dataset {name} needs the dataset folder")
+    root = Path(root)
+    if not root.is_dir():
+        raise SVSError(f"{root}: dataset folder not found (--root)")
+    if num is not None and num < 1:
+        raise SVSError(f"--num: need at least 1 frame, got {num}")
+    kind = name
+    if name == "synth":
+        layout = detect_synth_layout(root)
+        kind = "kitti-eigen" if layout == "kitti-raw" else layout
+    if kind == "kitti-eigen":
+        from svs_model.data.kitti_raw import KittiRawDataset
+
+        dataset = KittiRawDataset(root, find_split_file(root, split))
+    elif kind == "kitti2015":
+        from svs_model.data.kitti_stereo import KittiStereoDataset
+
+        dataset = KittiStereoDataset(root)
+    elif kind == "sceneflow":
+        from svs_model.data.sceneflow import SceneFlowDataset
+
+        dataset = SceneFlowDataset(root)
+    else:
+        from svs_model.data.middlebury import MiddleburyDataset
+
+        dataset = MiddleburyDataset(root)
+    if len(dataset) == 0:
+        raise SVSError(f"{root}: no frames found for --dataset {name}")
+    return Subset(dataset, num)
+
+
+# ---------------------------------------------------------------------------------------
+# Predictions
+# ---------------------------------------------------------------------------------------
+
+@dataclass
+class FramePrediction:
+    """One method's output on one frame, in pixels of the original image (H x W).
+
+    disparity_px: (H, W) float32; sparse methods already filled by the devkit's background
+        interpolation (which leaves -1 on interior rows that had no estimate at all).
+    density: share of the image's pixels holding a real estimate (1.0 for the networks).
+    est_valid: (H, W) bool where a sparse method gave a real estimate, None = everywhere.
+    right_view: (h, w, 3) uint8 synthetic right view (VSN resolution) or None.
+    prob_disparity_px: (H, W) float32 VSN primitive disparity at the original resolution
+        (only from ``svs``-mode pipeline runs), or None.
+    """
+
+    disparity_px: np.ndarray
+    density: float = 1.0
+    est_valid: np.ndarray | None = None
+    right_view: np.ndarray | None = None
+    prob_disparity_px: np.ndarray | None = None
+    timings_ms: dict = field(default_factory=dict)
+
+
+def require_right(sample: StereoSample, method: str) -> np.ndarray:
+    if sample.right is None:
+        raise SVSError(f"{sample.source_id or 'frame'}: --method {method} needs the right view, "
+                       "the dataset has none")
+    return sample.right
+
+
+def predict_opencv(sample: StereoSample, method: str) -> FramePrediction:
+    """OpenCV BM / SGBM on the true stereo pair, filled as the KITTI devkit fills a sparse
+    submission (``interpolate_background``); ``est_valid`` keeps where it had estimates."""
+    import time
+
+    from svs_model.evaluate_stereo import interpolate_background
+    from svs_model.stereo_baselines import opencv_disparity
+
+    t0 = time.perf_counter()
+    raw = np.asarray(opencv_disparity(sample.left, require_right(sample, method), method=method), np.float32)
+    est_valid = np.isfinite(raw) & (raw >= 0)
+    filled, _ = interpolate_background(np.where(est_valid, raw, -1.0).astype(np.float32), est_valid)
+    return FramePrediction(filled, density=float(est_valid.mean()), est_valid=est_valid,
+                           timings_ms={method: (time.perf_counter() - t0) * 1000.0})
+
+
+def primitive_disparity_at(prob_disparity_vsn: np.ndarray, width: int, height: int) -> np.ndarray:
+    """The VSN's primitive disparity (h, w) in VSN pixels, resized (nearest) to width x height
+    and rescaled to those pixels: the evaluation protocol applied to ``Prediction.prob_disparity``."""
+    from svs_model.geometry import resize_disparity
+
+    return resize_disparity(np.asarray(prob_disparity_vsn, np.float32), width, height)
+
+
+def prediction_to_frame(pred, want_prob: bool) -> FramePrediction:
+    """``svs_model.prediction.Prediction`` -> ``FramePrediction``."""
+    h, w = pred.disparity_px.shape
+    prob = primitive_disparity_at(pred.prob_disparity, w, h) if want_prob else None
+    disp = np.nan_to_num(np.asarray(pred.disparity_px, np.float32), nan=0.0, posinf=0.0, neginf=0.0)
+    return FramePrediction(np.maximum(disp, 0.0), 1.0, right_view=pred.right_view,
+                           prob_disparity_px=prob, timings_ms=dict(pred.timings_ms))
+
+
+def predict_network(pipeline, samples: Sequence[StereoSample], mode: str) -> list[FramePrediction]:
+    """Run the pipeline over a batch of frames in ``mode``; uses the pipeline's batched
+    entry point when it has one (``predict_batch``), else one frame at a time."""
+    rights = [require_right(s, mode) if mode == "stereo_gt_right" else None for s in samples]
+    batch_fn = getattr(pipeline, "predict_batch", None)
+    if callable(batch_fn) and len(samples) > 1:
+        preds = batch_fn([s.left for s in samples], rights=rights if mode == "stereo_gt_right" else None,
+                         cameras=[s.camera for s in samples], mode=mode)
+    else:
+        preds = [pipeline.predict(s.left, right=r, camera=s.camera, mode=mode)
+                 for s, r in zip(samples, rights, strict=True)]
+    return [prediction_to_frame(p, want_prob=(mode == "svs")) for p in preds]
+
+
+def iterate_batches(dataset, batch_size: int, progress: str | None = None) -> Iterator[list[StereoSample]]:
+    """Yield lists of up to ``batch_size`` samples, with a tqdm bar on stderr when ``progress``."""
+    from tqdm import tqdm
+
+    n = len(dataset)
+    bar = tqdm(total=n, desc=progress, unit="frame", leave=False, disable=progress is None,
+               dynamic_ncols=True)
+    try:
+        for start in range(0, n, max(1, batch_size)):
+            batch = [dataset[i] for i in range(start, min(n, start + max(1, batch_size)))]
+            yield batch
+            bar.update(len(batch))
+    finally:
+        bar.close()
+
+
+# ---------------------------------------------------------------------------------------
+# Scoring
+# ---------------------------------------------------------------------------------------
+
+def crop_arg(crop: str | None) -> str | None:
+    return None if crop in (None, "none") else crop
+
+
+def sample_camera(sample: StereoSample) -> Camera | None:
+    """The sample's camera at its own image size (None when the dataset has none)."""
+    cam = sample.camera
+    if cam is None:
+        return None
+    w, h = sample.size_wh
+    return cam if (cam.width, cam.height) == (w, h) else cam.resized(w, h)
+
+
+def gt_depth_m(sample: StereoSample) -> np.ndarray | None:
+    """(H, W) float32 ground-truth depth, 0 = none: the sample's depth (Velodyne for KITTI
+    raw) or its disparity converted with its camera."""
+    from svs_model.geometry import disparity_to_depth
+
+    if sample.depth_m is not None:
+        d = np.asarray(sample.depth_m, np.float32)
+        return np.where(np.isfinite(d) & (d > 0), d, 0.0).astype(np.float32)
+    cam = sample_camera(sample)
+    if sample.disparity_px is None or cam is None:
+        return None
+    valid = gt_disparity_valid(sample)
+    depth = disparity_to_depth(np.where(valid, sample.disparity_px, 0.0), cam.fx, cam.baseline_m)
+    return np.where(valid, depth, 0.0).astype(np.float32)
+
+
+def gt_disparity_valid(sample: StereoSample) -> np.ndarray:
+    """(H, W) bool: pixels with a ground-truth disparity > 0."""
+    d = np.asarray(sample.disparity_px, np.float32)
+    valid = np.isfinite(d) & (d > 0)
+    if sample.valid is not None and sample.valid.shape == d.shape:
+        valid &= sample.valid.astype(bool)
+    return valid
+
+
+def predicted_depth_m(disparity_px: np.ndarray, camera: Camera) -> np.ndarray:
+    """depth = focal * baseline / disparity (0 where the disparity is 0); the metric clamps
+    predictions to the cap, so a missing estimate counts as the nearest allowed depth."""
+    from svs_model.geometry import disparity_to_depth
+
+    return disparity_to_depth(disparity_px, camera.fx, camera.baseline_m)
+
+
+def frame_depth_metrics(gt_m: np.ndarray, pred_m: np.ndarray, cap: int, crop: str | None) -> dict | None:
+    """The seven metrics of one frame at ``cap`` (None when no GT pixel lies in range)."""
+    from svs_model.metrics import depth_metrics
+
+    min_d, max_d = CAPS[cap]
+    if not ((gt_m > min_d) & (gt_m < max_d)).any():
+        return None
+    m = depth_metrics(gt_m, pred_m, min_d, max_d, crop=crop_arg(crop))
+    if m is None or not all(np.isfinite(float(m[k])) for k in DEPTH_KEYS):
+        return None
+    return {k: float(m[k]) for k in DEPTH_KEYS}
+
+
+def mean_depth_metrics(per_frame: list[dict]) -> dict:
+    """Average per-image metrics over images (the protocol), plus ``n_frames``."""
+    out = {k: (float(np.mean([m[k] for m in per_frame])) if per_frame else None) for k in DEPTH_KEYS}
+    out["n_frames"] = len(per_frame)
+    return out
+
+
+class ScoreAccumulator:
+    """Collect one method's scores frame by frame.
+
+    Depth metrics are per image then averaged (SPEC 5); D1 counts and the EPE sum are
+    summed over the pixels of all images, then divided (pixel-weighted, as KITTI's
+    devkit). PSNR of the synthetic right view against the real one is averaged over images.
+    """
+
+    def __init__(self, caps: Sequence[int] = (80, 50), crop: str | None = "garg",
+                 depth: bool = True, stereo: bool = True) -> None:
+        self.caps, self.crop, self.depth, self.stereo = tuple(caps), crop, depth, stereo
+        self.per_frame: dict[int, list[dict]] = {c: [] for c in self.caps}
+        self.counts: list[dict] = []
+        self.n_frames = 0
+        self.psnr_values: list[float] = []
+
+    def add(self, sample: StereoSample, frame: FramePrediction) -> None:
+        """Score ``frame.disparity_px`` ((H, W), pixels of the original image)."""
+        from svs_model.metrics import d1_counts
+
+        disp = frame.disparity_px
+        if disp.shape != sample.left.shape[:2]:
+            raise SVSError(f"{sample.source_id}: prediction is {disp.shape}, image is {sample.left.shape[:2]}")
+        self.n_frames += 1
+        cam = sample_camera(sample)
+        if self.depth and cam is not None:
+            gt = gt_depth_m(sample)
+            if gt is not None:
+                pred_m = predicted_depth_m(np.maximum(disp, 0.0), cam)
+                for cap in self.caps:
+                    m = frame_depth_metrics(gt, pred_m, cap, self.crop)
+                    if m is not None:
+                        self.per_frame[cap].append(m)
+        if self.stereo and sample.disparity_px is not None:
+            valid = gt_disparity_valid(sample)
+            if valid.any():
+                self.counts.append(d1_counts(disp, sample.disparity_px, valid, obj_map=sample.obj_map,
+                                             est_valid=frame.est_valid))
+
+    def add_psnr(self, sample: StereoSample, frame: FramePrediction) -> None:
+        """PSNR (dB) of the synthetic right view against the real right view, both at VSN
+        resolution (the real one area-resized to the synthetic view's size)."""
+        if frame.right_view is None or sample.right is None:
+            return
+        self.psnr_values.append(right_view_psnr(frame.right_view, sample.right))
+
+    def depth_result(self) -> dict:
+        return {f"cap{c}": mean_depth_metrics(self.per_frame[c]) for c in self.caps}
+
+    def stereo_result(self) -> dict:
+        """d1_bg, d1_fg, d1_all (%), epe (px), n_pixels, density (% of GT pixels with a real
+        estimate); None where not measurable (d1_bg / d1_fg need object maps)."""
+        from svs_model.metrics import d1_from_counts, sum_counts
+
+        if not self.counts:
+            return {**dict.fromkeys(STEREO_KEYS), "n_pixels": 0, "density": None}
+        out = d1_from_counts(sum_counts(self.counts))
+        return {k: (None if out.get(k) is None else float(out[k])) for k in (*STEREO_KEYS, "density")} | {
+            "n_pixels": int(out["n_pixels"])}
+
+    def psnr_result(self) -> float | None:
+        return float(np.mean(self.psnr_values)) if self.psnr_values else None
+
+    def result(self) -> dict:
+        out = {}
+        if self.depth:
+            out.update(self.depth_result())
+        if self.stereo:
+            out.update(self.stereo_result())
+        return out
+
+
+def right_view_psnr(synthetic_rgb: np.ndarray, real_rgb: np.ndarray) -> float:
+    """PSNR in dB of two uint8 RGB views at the synthetic view's size (h, w)."""
+    import cv2
+
+    from svs_model.metrics import psnr
+
+    h, w = synthetic_rgb.shape[:2]
+    real = real_rgb if real_rgb.shape[:2] == (h, w) else cv2.resize(real_rgb, (w, h), interpolation=cv2.INTER_AREA)
+    return float(psnr(synthetic_rgb, real))
+
+
+# ---------------------------------------------------------------------------------------
+# One method over one dataset (``svs eval``)
+# ---------------------------------------------------------------------------------------
+
+def method_predictions(method: str, pipeline, batch: list[StereoSample]) -> list[FramePrediction]:
+    """Predictions of ``method`` for a batch of frames."""
+    if method in OPENCV_METHODS:
+        return [predict_opencv(s, method) for s in batch]
+    if pipeline is None:
+        raise SVSError(f"--method {method} needs a checkpoint (--checkpoint)")
+    return predict_network(pipeline, batch, method)
+
+
+def evaluate(dataset, method: str, pipeline=None, caps: Sequence[int] = (80, 50), crop: str | None = "garg",
+             depth: bool = True, batch_size: int = 4, progress: str | None = None,
+             on_frame: Callable[[StereoSample, FramePrediction], None] | None = None) -> dict:
+    """Score ``method`` on every frame of ``dataset``.
+
+    Returns the seven depth metrics per cap (``cap80`` / ``cap50``, each with ``n_frames``)
+    when ``depth``, plus d1_bg / d1_fg / d1_all (%), epe (px), n_pixels and density, and
+    ``psnr_db`` of the synthetic right view for ``svs`` / ``prob_disp``.
+    """
+    check_choice(method, METHODS, "--method")
+    acc = ScoreAccumulator(caps, crop, depth=depth, stereo=True)
+    for batch in iterate_batches(dataset, batch_size, progress):
+        for sample, frame in zip(batch, method_predictions(method, pipeline, batch), strict=True):
+            acc.add(sample, frame)
+            if method in ("svs", "prob_disp"):
+                acc.add_psnr(sample, frame)
+            if on_frame is not None:
+                on_frame(sample, frame)
+    out = acc.result()
+    out["n_frames"] = acc.n_frames
+    if acc.psnr_values:
+        out["psnr_db"] = acc.psnr_result()
+    return out
+
+
+# ---------------------------------------------------------------------------------------
+# Markdown in the paper's layout
+# ---------------------------------------------------------------------------------------
+
+DEPTH_HEADER = ("AbsRel", "SqRel", "RMSE", "RMSElog", "d<1.25", "d<1.25^2", "d<1.25^3")
+CAP_LABEL = {80: "0-80 m", 50: "1-50 m"}
+
+
+def fmt(value, digits: int = 3) -> str:
+    if value is None or (isinstance(value, float) and not math.isfinite(value)):
+        return "-"
+    return f"{value:.{digits}f}"
+
+
+def markdown_table(header: Sequence[str], rows: Sequence[Sequence[str]]) -> str:
+    lines = ["| " + " | ".join(header) + " |", "|" + "|".join("---" for _ in header) + "|"]
+    lines += ["| " + " | ".join(str(c) for c in row) + " |" for row in rows]
+    return "\n".join(lines)
+
+
+def depth_rows(label_cells: Sequence[str], scores: dict, caps: Sequence[int],
+               keys: Sequence[str] = DEPTH_KEYS) -> list[list[str]]:
+    """One row per cap: label cells, cap, then ``keys``."""
+    rows = []
+    for cap in caps:
+        m = scores.get(f"cap{cap}") or {}
+        rows.append([*label_cells, CAP_LABEL[cap], *(fmt(m.get(k)) for k in keys)])
+    return rows
+
+
+def stereo_row(label: str, scores: dict) -> list[str]:
+    """D1-bg, D1-fg, D1-all in % (2 decimals), EPE in px, density in %."""
+    return [label, fmt(scores.get("d1_bg"), 2), fmt(scores.get("d1_fg"), 2), fmt(scores.get("d1_all"), 2),
+            fmt(scores.get("epe"), 2), fmt(scores.get("density"), 1)]
+
+
+STEREO_HEADER = ("Method", "D1-bg", "D1-fg", "D1-all", "EPE", "density %")
+
+
+def eval_markdown(label: str, scores: dict, caps: Sequence[int]) -> str:
+    """``svs eval`` output: the depth table (both caps, the paper's Table 1 layout) and the
+    stereo row (the paper's KITTI 2015 table layout) when the dataset has disparity GT."""
+    parts = []
+    if any(f"cap{c}" in scores for c in caps):
+        parts.append(markdown_table(("Approach", "cap", *DEPTH_HEADER), depth_rows([label], scores, caps)))
+    if scores.get("n_pixels"):
+        parts.append(markdown_table(STEREO_HEADER, [stereo_row(label, scores)]))
+    if scores.get("psnr_db") is not None:
+        parts.append(f"VSN PSNR (synthetic vs real right view): {scores['psnr_db']:.2f} dB")
+    return "\n\n".join(parts) + "\n"
+
+
+# ---------------------------------------------------------------------------------------
+# Loading the pipeline a method needs
+# ---------------------------------------------------------------------------------------
+
+# Which checkpoint parts each network method reads.
+METHOD_PARTS: dict[str, tuple[str, ...]] = {
+    "svs": ("vsn", "upsample", "smn"),
+    "prob_disp": ("vsn",),
+    "stereo_gt_right": ("smn",),
+}
+
+
+def checkpoint_parts(name_or_folder: str) -> tuple[str, tuple[str, ...]]:
+    """(stage, parts) stored in a checkpoint's config.json (no weights read)."""
+    from svs_model.checkpoint import read_checkpoint_info, resolve_checkpoint
+
+    info = read_checkpoint_info(resolve_checkpoint(name_or_folder))
+    return str(info["stage"]), tuple(info["parts"])
+
+
+def load_method_pipeline(method: str, checkpoint: str | None, vsn_from: str | None = None,
+                         smn_from: str | None = None, preset: str | None = "tiny", device: str = "cpu"):
+    """The SVS pipeline for ``method``, refusing checkpoints that lack the parts it reads
+    (e.g. a ``vsn``-stage checkpoint for ``--method svs``) or are of another preset."""
+    needed = METHOD_PARTS[method]
+    have: set[str] = set()
+    stages = []
+    if checkpoint is not None:
+        stage, parts = checkpoint_parts(checkpoint)
+        have |= set(parts)
+        stages.append(f"{checkpoint} is stage {stage!r}")
+    if vsn_from is not None:
+        have.add("vsn")
+    if smn_from is not None:
+        have |= {"upsample", "smn"}
+    missing = [p for p in needed if p not in have]
+    if missing:
+        what = "; ".join(stages) or "no checkpoint given"
+        raise SVSError(f"--method {method} needs {'+'.join(p for p in needed if p != 'upsample')} weights "
+                       f"({what}): give an e2e checkpoint, or --vsn-from / --smn-from")
+    from svs_model.pipeline import load_pipeline
+
+    return load_pipeline(checkpoint, preset=preset, device=device, vsn_from=vsn_from, smn_from=smn_from)
+
+
+# ---------------------------------------------------------------------------------------
+# Outputs
+# ---------------------------------------------------------------------------------------
+
+def check_writable_file(path: Path, option: str) -> Path:
+    """Fail early (before minutes of evaluation) when ``path`` cannot be written."""
+    import os
+
+    path = Path(path)
+    if path.is_dir():
+        raise SVSError(f"{path}: {option} names a folder, expected a file path")
+    parent = path.parent
+    while not parent.exists() and parent != parent.parent:
+        parent = parent.parent
+    if not parent.is_dir() or not os.access(parent, os.W_OK):
+        raise SVSError(f"{path.parent}: {option} folder is not writable")
+    return path
+
+
+def check_writable_dir(path: Path, option: str) -> Path:
+    """Fail early when the output folder ``path`` cannot be created or written."""
+    import os
+
+    path = Path(path)
+    if path.exists() and not path.is_dir():
+        raise SVSError(f"{path}: {option} exists and is not a folder")
+    probe = path
+    while not probe.exists() and probe != probe.parent:
+        probe = probe.parent
+    if not probe.is_dir() or not os.access(probe, os.W_OK):
+        raise SVSError(f"{path}: {option} folder is not writable")
+    return path
+
+
+def json_ready(obj):
+    """Floats that are NaN / inf become None so the JSON is standard."""
+    if isinstance(obj, dict):
+        return {str(k): json_ready(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [json_ready(v) for v in obj]
+    if isinstance(obj, (np.floating, float)):
+        v = float(obj)
+        return v if math.isfinite(v) else None
+    if isinstance(obj, np.integer):
+        return int(obj)
+    if isinstance(obj, Path):
+        return str(obj)
+    return obj
+
+
+def write_json(path: Path, obj: dict) -> None:
+    """Standard JSON (no NaN), written atomically."""
+    import json
+
+    from svs_model.io_utils import atomic_path
+
+    text = json.dumps(json_ready(obj), indent=2, sort_keys=False, allow_nan=False)
+    with atomic_path(path) as tmp:
+        tmp.write_text(text + "\n")
+
+
+def write_text(path: Path, text: str) -> None:
+    from svs_model.io_utils import atomic_path
+
+    with atomic_path(path) as tmp:
+        tmp.write_text(text)
