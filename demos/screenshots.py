@@ -1,0 +1,97 @@
+"""README screenshots: headless Chromium (Debian's, software WebGL) on the viser explorer
+and on rerun's web viewer, both serving the `svs demo` outputs on 127.0.0.1.
+
+Usage: python demos/screenshots.py [--out docs/images] [--fake]
+(--fake: the tests' stand-in pipeline, when the networks are not importable).
+Each PNG is downscaled until it is under 300 KB.
+"""
+
+from __future__ import annotations
+
+import socket
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Annotated
+
+import cv2
+import numpy as np
+import typer
+
+CHROMIUM = "/usr/bin/chromium"
+ARGS = ["--use-gl=angle", "--use-angle=swiftshader", "--enable-unsafe-swiftshader",
+        "--ignore-gpu-blocklist", "--no-sandbox"]
+MAX_BYTES = 300_000
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def save_small_png(png: bytes, path: Path) -> None:
+    """Write ``png`` to ``path``, halving the resolution step by step until < MAX_BYTES."""
+    from svs_model.io_utils import atomic_path
+
+    img = cv2.imdecode(np.frombuffer(png, np.uint8), cv2.IMREAD_COLOR)
+    while True:
+        ok, buf = cv2.imencode(".png", img, [cv2.IMWRITE_PNG_COMPRESSION, 9])
+        if ok and (buf.size < MAX_BYTES or img.shape[1] < 400):
+            break
+        img = cv2.resize(img, (int(img.shape[1] * 0.8), int(img.shape[0] * 0.8)), interpolation=cv2.INTER_AREA)
+    with atomic_path(path) as tmp:
+        tmp.write_bytes(buf.tobytes())
+    print(f"wrote {path} ({buf.size / 1e3:.0f} KB, {img.shape[1]}x{img.shape[0]})")
+
+
+def main(out: Annotated[Path, typer.Option()] = Path("docs/images"),
+         fake: Annotated[bool, typer.Option()] = False) -> None:
+    from playwright.sync_api import sync_playwright
+
+    from svs_viz.demo import run_demo
+    from svs_viz.rerun_log import serve_rrd
+    from svs_viz.viser_app import Explorer, start_server
+
+    pipeline = None
+    if fake:
+        sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+        from viz_fakes import FakePipeline
+
+        pipeline = FakePipeline()
+    work = Path(tempfile.mkdtemp(prefix="svs-shots-"))
+    outputs = run_demo(work, pipeline=pipeline)
+    res = outputs.results
+    server = start_server("127.0.0.1", free_port())
+    app = Explorer(server, lambda i: res[i], len(res), [r.frame.name for r in res], out_dir=work)
+    if app.visible_points == 0 and "ground truth" in app.method.options:
+        print("note: the SVS cloud is empty (untrained weights?); showing the ground-truth cloud")
+        app.method.value = "ground truth"
+    app.depth_cap.value = 50.0
+    h, w = res[0].frame.image.shape[:2]
+    app.select_pixel(w // 2, int(h * 0.8))
+    web_port, grpc_port = free_port(), free_port()
+    proc = serve_rrd(outputs.rrd, "127.0.0.1", web_port, grpc_port, wait=False)
+    try:
+        with sync_playwright() as p:
+            browser = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)
+            page = browser.new_page(viewport={"width": 1400, "height": 860})
+            page.goto(f"http://127.0.0.1:{server.get_port()}/")
+            page.get_by_role("slider").first.wait_for(timeout=60_000)
+            page.wait_for_timeout(6000)
+            save_small_png(page.screenshot(), out / "viser_explorer.png")
+            page = browser.new_page(viewport={"width": 1400, "height": 860})
+            page.goto(f"http://127.0.0.1:{web_port}/?url=rerun%2Bhttp%3A%2F%2F127.0.0.1%3A{grpc_port}%2Fproxy")
+            page.wait_for_timeout(25_000)   # wasm viewer download + compile + data
+            save_small_png(page.screenshot(), out / "rerun_viewer.png")
+            browser.close()
+    finally:
+        proc.terminate()
+        proc.wait(timeout=10)
+        server.stop()
+        time.sleep(0.2)
+
+
+if __name__ == "__main__":
+    typer.run(main)

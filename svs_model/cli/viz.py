@@ -1,0 +1,151 @@
+"""`svs log`, `svs view`, `svs export`, `svs demo`: the explorer commands (svs_viz).
+
+Heavy libraries (torch, rerun, viser, open3d) load inside the commands."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from svs_model.errors import SVSError
+
+Inputs = Annotated[Path, typer.Argument(help="An image, a folder of images, or a KITTI raw drive folder.")]
+Right = Annotated[Path | None, typer.Option(help="Real right view: an image, or a folder matched by file name.")]
+Gt = Annotated[Path | None, typer.Option(help="Ground truth: KITTI 16-bit disparity PNG, PFM disparity, or "
+                                             ".npy depth in metres (a folder for a folder input).")]
+Checkpoint = Annotated[str | None, typer.Option(help="Checkpoint folder or shipped name (default: the shipped one).")]
+DepthCap = Annotated[float, typer.Option(help="Farthest depth (m) in the cloud and the depth colours.")]
+Calib = Annotated[Path | None, typer.Option(help="KITTI raw calib_cam_to_cam.txt, KITTI object calib.txt, "
+                                                 "or Middlebury calib.txt.")]
+Fx = Annotated[float | None, typer.Option(help="Focal length in px (with --baseline).")]
+Fy = Annotated[float | None, typer.Option(help="Vertical focal length in px (default --fx).")]
+Cx = Annotated[float | None, typer.Option(help="Principal point x in px (default image centre).")]
+Cy = Annotated[float | None, typer.Option(help="Principal point y in px (default image centre).")]
+Baseline = Annotated[float | None, typer.Option(help="Stereo baseline in metres.")]
+Host = Annotated[str, typer.Option(help="Address to bind (127.0.0.1 = this machine only).")]
+
+
+def _camera_spec(calib, fx, fy, cx, cy, baseline):
+    from svs_viz.frames import CameraSpec
+
+    return CameraSpec(calib, fx, fy, cx, cy, baseline)
+
+
+def log(
+    inputs: Inputs,
+    right: Right = None,
+    gt: Gt = None,
+    checkpoint: Checkpoint = None,
+    rrd: Annotated[Path | None, typer.Option(help="Write the recording to this .rrd file.")] = None,
+    spawn: Annotated[bool, typer.Option(help="Stream to a native rerun viewer.")] = False,
+    serve: Annotated[bool, typer.Option(help="Serve rerun's web viewer on --host until Ctrl+C.")] = False,
+    host: Host = "127.0.0.1",
+    web_port: Annotated[int, typer.Option(help="--serve: HTTP port of the web viewer.")] = 9090,
+    grpc_port: Annotated[int, typer.Option(help="--serve: gRPC port the viewer reads from.")] = 9876,
+    depth_cap: DepthCap = 80.0,
+    calib: Calib = None, fx: Fx = None, fy: Fy = None, cx: Cx = None, cy: Cy = None,
+    baseline: Baseline = None,
+) -> None:
+    """Log predictions to rerun: one frame per step of the 'frame' timeline."""
+    if sum([rrd is not None, spawn, serve]) != 1 and not (rrd is not None and serve):
+        raise SVSError("choose where to log: --rrd OUT.rrd, --spawn or --serve (--rrd with --serve keeps the file)")
+    from svs_viz.frames import FrameResults, discover_frames, open_pipeline
+    from svs_viz.rerun_log import LogSettings, serve_rrd, spawn_viewer, temp_rrd_dir, write_rrd
+
+    sources = discover_frames(inputs, right, gt)
+    results = FrameResults(sources, open_pipeline(checkpoint),
+                           _camera_spec(calib, fx, fy, cx, cy, baseline), keep=1)
+    settings = LogSettings(depth_cap_m=depth_cap)
+    has_gt = any(s.gt for s in sources)
+    has_right = any(s.right for s in sources)
+    stream = results.iter_results(skip_bad=len(sources) > 1)
+    if spawn:
+        spawn_viewer(stream, settings, has_gt, has_right)
+        return
+    out = rrd if rrd is not None else temp_rrd_dir() / "svs.rrd"
+    write_rrd(stream, out, settings, has_gt, has_right)
+    if rrd is not None:
+        typer.echo(f"wrote {out} ({len(sources)} frame(s)); open with: rerun {out}")
+    if serve:
+        serve_rrd(out, host, web_port, grpc_port)
+
+
+def view(
+    inputs: Inputs,
+    right: Right = None,
+    gt: Gt = None,
+    checkpoint: Checkpoint = None,
+    host: Host = "127.0.0.1",
+    port: Annotated[int, typer.Option(help="HTTP/websocket port of the viewer.")] = 8080,
+    depth_cap: DepthCap = 80.0,
+    out: Annotated[Path, typer.Option(help="Folder the export button writes clouds to.")] = Path("svs_view_out"),
+    calib: Calib = None, fx: Fx = None, fy: Fy = None, cx: Cx = None, cy: Cy = None,
+    baseline: Baseline = None,
+) -> None:
+    """Explore predictions in the browser (viser): panels, P_d slider, cloud, clicks."""
+    from svs_viz.frames import FrameResults, discover_frames, open_pipeline
+    from svs_viz.viser_app import Explorer, check_port_free, serve_forever, start_server
+
+    check_port_free(host, port)
+    sources = discover_frames(inputs, right, gt)
+    results = FrameResults(sources, open_pipeline(checkpoint),
+                           _camera_spec(calib, fx, fy, cx, cy, baseline))
+    results(0)  # fail on a bad first frame before a server starts
+    server = start_server(host, port)
+    Explorer(server, results, len(results), results.names, out_dir=out, depth_cap_m=depth_cap)
+    typer.echo(f"svs view: http://{host}:{port}  (Ctrl+C to stop)")
+    serve_forever(server)
+
+
+def export(
+    image: Annotated[Path, typer.Argument(help="The input image.")],
+    out: Annotated[Path, typer.Option(help="Output cloud: .ply or .pcd.")],
+    checkpoint: Checkpoint = None,
+    depth_cap: DepthCap = 80.0,
+    voxel: Annotated[float, typer.Option(help="Voxel size in metres for downsampling (0 = off).")] = 0.05,
+    colour: Annotated[str, typer.Option(help="Point colours: rgb | depth.")] = "rgb",
+    calib: Calib = None, fx: Fx = None, fy: Fy = None, cx: Cx = None, cy: Cy = None,
+    baseline: Baseline = None,
+) -> None:
+    """Write the predicted point cloud (metres, OpenCV camera frame) through open3d."""
+    from svs_viz.export import make_cloud, voxel_downsample, write_cloud
+    from svs_viz.frames import SVS, FrameSource, compute_methods, load_frame, open_pipeline
+
+    if out.suffix.lower() not in (".ply", ".pcd"):
+        raise SVSError(f"{out}: --out must end in .ply or .pcd")
+    if voxel < 0:
+        raise SVSError(f"--voxel must be >= 0, got {voxel}")
+    frame = load_frame(FrameSource(image), _camera_spec(calib, fx, fy, cx, cy, baseline))
+    result = compute_methods(open_pipeline(checkpoint), frame, with_stereo=False)
+    cloud = make_cloud(result.depth_m(SVS), frame.camera, frame.image, depth_cap, colour)
+    cloud = voxel_downsample(cloud, voxel)
+    write_cloud(out, cloud)
+    typer.echo(f"wrote {out}: {len(cloud)} points (metres, OpenCV camera frame, cap {depth_cap:g} m)")
+
+
+def demo(
+    out: Annotated[Path, typer.Option(help="Output folder.")] = Path("svs_demo_out"),
+    no_serve: Annotated[bool, typer.Option("--no-serve", help="Write the outputs, do not serve the viewer.")] = False,
+    checkpoint: Checkpoint = None,
+    host: Host = "127.0.0.1",
+    port: Annotated[int, typer.Option(help="Port of the viser viewer.")] = 8080,
+    depth_cap: DepthCap = 80.0,
+) -> None:
+    """The shipped model on bundled SVS-Synth scenes: .rrd, .ply, panel PNGs, then the viewer."""
+    from svs_viz.demo import print_outputs, run_demo
+    from svs_viz.viser_app import Explorer, check_port_free, serve_forever, start_server
+
+    if not no_serve:
+        check_port_free(host, port)
+    outputs = run_demo(out, checkpoint, depth_cap)
+    print_outputs(outputs)
+    if no_serve:
+        return
+    server = start_server(host, port)
+    res = outputs.results
+    Explorer(server, lambda i: res[i], len(res), [r.frame.name for r in res],
+             out_dir=out, depth_cap_m=depth_cap)
+    typer.echo(f"svs demo: http://{host}:{port}  (Ctrl+C to stop)")
+    serve_forever(server)

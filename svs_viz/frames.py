@@ -1,0 +1,363 @@
+"""Inputs of the explorer: which frames to show, their camera, and every method's disparity.
+
+A frame source is an image file, a folder of images, or a KITTI raw drive folder
+(``drive/image_02/data`` with ``image_03/data`` beside it). Right views and ground truth
+pair with the left images by file stem. Units: pixels for disparity, metres for depth.
+"""
+
+from __future__ import annotations
+
+import sys
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from svs_model.camera import Camera, kitti_default_camera
+from svs_model.errors import SVSError
+from svs_model.geometry import depth_to_disparity, disparity_to_depth, resize_disparity
+from svs_model.io_utils import (
+    IMAGE_SUFFIXES,
+    list_images,
+    load_npy,
+    read_image_rgb,
+    read_kitti_disparity,
+    read_pfm,
+)
+from svs_model.prediction import Prediction
+
+GT_SUFFIXES = (".png", ".pfm", ".npy")
+
+# Method names as the viewers show them, in dropdown order.
+SVS = "SVS"
+PRIMITIVE = "primitive disparity"
+STEREO = "stereo (real right view)"
+SGBM = "OpenCV SGBM"
+GROUND_TRUTH = "ground truth"
+METHODS = (SVS, PRIMITIVE, STEREO, SGBM, GROUND_TRUTH)
+
+
+@dataclass(frozen=True)
+class FrameSource:
+    """Paths of one frame: the left image, and optionally its right view, GT and calibration."""
+
+    left: Path
+    right: Path | None = None
+    gt: Path | None = None
+    calib: Path | None = None
+
+    @property
+    def name(self) -> str:
+        return self.left.stem
+
+
+@dataclass(frozen=True)
+class CameraSpec:
+    """How the user named the camera: a calibration file, explicit intrinsics, or nothing."""
+
+    calib: Path | None = None
+    fx: float | None = None
+    fy: float | None = None
+    cx: float | None = None
+    cy: float | None = None
+    baseline_m: float | None = None
+
+    @property
+    def explicit(self) -> bool:
+        return any(v is not None for v in (self.fx, self.fy, self.cx, self.cy, self.baseline_m))
+
+
+@dataclass
+class Frame:
+    """One loaded frame. image/right: (H, W, 3) uint8; gt_disparity_px/gt_valid: (H, W)."""
+
+    name: str
+    image: np.ndarray
+    camera: Camera
+    right: np.ndarray | None = None
+    gt_disparity_px: np.ndarray | None = None
+    gt_valid: np.ndarray | None = None
+
+
+@dataclass
+class FrameResult:
+    """Every available method's output for one frame.
+
+    disparities: method name -> (H, W) float32 px in original-image pixels.
+    valid: method name -> (H, W) bool (pixels with an estimate / a GT measurement).
+    """
+
+    frame: Frame
+    prediction: Prediction
+    disparities: dict[str, np.ndarray] = field(default_factory=dict)
+    valid: dict[str, np.ndarray] = field(default_factory=dict)
+    _cache: dict = field(default_factory=dict, repr=False)
+
+    def entropy(self) -> np.ndarray:
+        """(h, w) float32 entropy of P in nats, computed once."""
+        if "entropy" not in self._cache:
+            self._cache["entropy"] = self.prediction.entropy()
+        return self._cache["entropy"]
+
+    def argmax(self) -> np.ndarray:
+        """(h, w) int64 winning disparity channel, computed once."""
+        if "argmax" not in self._cache:
+            self._cache["argmax"] = self.prediction.prob_volume.argmax(axis=0)
+        return self._cache["argmax"]
+
+    @property
+    def max_disparity_px(self) -> float:
+        """Largest disparity the VSN can express, in original-image pixels: (D-1) * W / w_net."""
+        pred = self.prediction
+        w_net = pred.net_size_wh[0] or pred.prob_volume.shape[2]
+        return float((pred.num_disparities - 1) * self.frame.image.shape[1] / w_net)
+
+    @property
+    def methods(self) -> list[str]:
+        return [m for m in METHODS if m in self.disparities]
+
+    def depth_m(self, method: str = SVS) -> np.ndarray:
+        """(H, W) float32 metres of ``method`` (0 where it has no estimate)."""
+        cam = self.frame.camera
+        depth = disparity_to_depth(self.disparities[method], cam.fx, cam.baseline_m)
+        depth[~self.valid[method]] = 0.0
+        return depth
+
+
+# ---------------------------------------------------------------- discovering inputs
+
+def _is_kitti_drive(folder: Path) -> bool:
+    return (folder / "image_02" / "data").is_dir()
+
+
+def _match_by_stem(stem: str, where: Path | None, suffixes: tuple[str, ...]) -> Path | None:
+    if where is None:
+        return None
+    for s in suffixes:
+        p = where / f"{stem}{s}"
+        if p.is_file():
+            return p
+    return None
+
+
+def discover_frames(inputs: Path, right: Path | None = None, gt: Path | None = None) -> list[FrameSource]:
+    """Frame sources of an image, a folder of images or a KITTI raw drive folder.
+
+    Args:
+        inputs: image file, folder of images, or KITTI drive (``image_02/data`` inside).
+        right: right image (for one image) or folder of right images (matched by stem).
+        gt: GT file (for one image) or folder of GT files (matched by stem; .png KITTI
+            16-bit disparity, .pfm disparity, .npy depth in metres).
+    Returns:
+        Sources in name order. Non-image files in a folder are skipped with a warning.
+    """
+    inputs = Path(inputs)
+    if inputs.is_file():
+        if inputs.suffix.lower() not in IMAGE_SUFFIXES:
+            raise SVSError(f"{inputs}: not an image (expected one of {', '.join(IMAGE_SUFFIXES)})")
+        if right is not None and right.is_dir():
+            raise SVSError(f"{right}: --right must be an image when the input is one image")
+        if gt is not None and gt.is_dir():
+            raise SVSError(f"{gt}: --gt must be a file when the input is one image")
+        return [FrameSource(inputs, right, gt)]
+    if not inputs.exists():
+        raise SVSError(f"{inputs}: input not found (give an image, a folder or a KITTI drive)")
+    calib = None
+    if _is_kitti_drive(inputs):
+        left_dir = inputs / "image_02" / "data"
+        if right is None and (inputs / "image_03" / "data").is_dir():
+            right = inputs / "image_03" / "data"
+        date_calib = inputs.parent / "calib_cam_to_cam.txt"
+        calib = date_calib if date_calib.is_file() else None
+    else:
+        left_dir = inputs
+    for opt, p in (("--right", right), ("--gt", gt)):
+        if p is not None and not p.is_dir():
+            raise SVSError(f"{p}: {opt} must be a folder when the input is a folder")
+    return [FrameSource(p, _match_by_stem(p.stem, right, IMAGE_SUFFIXES),
+                        _match_by_stem(p.stem, gt, GT_SUFFIXES), calib)
+            for p in list_images(left_dir)]
+
+
+# ---------------------------------------------------------------- camera
+
+_NOTICED: set[tuple[int, int]] = set()
+
+
+def _default_notice(width: int, height: int) -> None:
+    if (width, height) not in _NOTICED:
+        _NOTICED.add((width, height))
+        print(f"note: no --calib or --fx/--baseline: using KITTI's intrinsics scaled to "
+              f"{width}x{height} (depth in metres assumes a KITTI-like camera)", file=sys.stderr)
+
+
+def resolve_camera(spec: CameraSpec, width: int, height: int, auto_calib: Path | None = None,
+                   notice: Callable[[int, int], None] = _default_notice) -> Camera:
+    """Camera for a ``width`` x ``height`` image: --calib, else --fx.. (fy = fx and the
+    image centre by default; --fx and --baseline required), else a calibration found beside
+    the input (KITTI drives), else KITTI's intrinsics scaled to the image with a notice."""
+    if spec.calib is not None and spec.explicit:
+        raise SVSError("--calib and --fx/--fy/--cx/--cy/--baseline exclude each other")
+    if spec.calib is not None:
+        from svs_model.data.calib import camera_from_calib
+
+        return camera_from_calib(spec.calib, width, height)
+    if spec.explicit:
+        if spec.fx is None or spec.baseline_m is None:
+            raise SVSError("--fx and --baseline are both needed when giving intrinsics")
+        if spec.fx <= 0 or spec.baseline_m <= 0:
+            raise SVSError("--fx and --baseline must be positive")
+        return Camera(fx=spec.fx, fy=spec.fy if spec.fy is not None else spec.fx,
+                      cx=spec.cx if spec.cx is not None else (width - 1) / 2.0,
+                      cy=spec.cy if spec.cy is not None else (height - 1) / 2.0,
+                      baseline_m=spec.baseline_m, width=width, height=height)
+    if auto_calib is not None:
+        from svs_model.data.calib import camera_from_calib
+
+        return camera_from_calib(auto_calib, width, height)
+    notice(width, height)
+    return kitti_default_camera(width, height)
+
+
+# ---------------------------------------------------------------- loading
+
+def read_gt(path: Path, camera: Camera, width: int, height: int) -> tuple[np.ndarray, np.ndarray]:
+    """Ground truth as disparity in pixels of a ``width`` x ``height`` image.
+
+    .png: KITTI 16-bit disparity; .pfm: disparity (inf/NaN/<=0 = unknown); .npy: depth in
+    metres (converted with ``camera``). Returns (disparity_px (H, W) float32, valid (H, W) bool).
+    """
+    suffix = path.suffix.lower()
+    if suffix == ".png":
+        disp, valid = read_kitti_disparity(path)
+    elif suffix == ".pfm":
+        disp = read_pfm(path)
+        if disp.ndim == 3:
+            disp = disp[:, :, 0]
+        valid = np.isfinite(disp) & (disp > 0)
+        disp = np.where(valid, disp, 0).astype(np.float32)
+    elif suffix == ".npy":
+        depth = load_npy(path).astype(np.float32)
+        if depth.ndim != 2:
+            raise SVSError(f"{path}: depth .npy must be (H, W) metres, got shape {depth.shape}")
+        cam = camera if (depth.shape[1], depth.shape[0]) == (camera.width, camera.height) \
+            else camera.resized(depth.shape[1], depth.shape[0])
+        disp = depth_to_disparity(depth, cam.fx, cam.baseline_m)
+        valid = disp > 0
+    else:
+        raise SVSError(f"{path}: ground truth must be .png (KITTI disparity), .pfm or .npy (depth m)")
+    if disp.shape != (height, width):
+        valid = resize_disparity(valid.astype(np.float32), width, height) > 0
+        disp = resize_disparity(disp, width, height) * valid
+    return disp.astype(np.float32), valid
+
+
+def load_frame(source: FrameSource, camera_spec: CameraSpec) -> Frame:
+    """Read one frame's images and GT; the right view is resized to the left's size."""
+    import cv2
+
+    image = read_image_rgb(source.left)
+    h, w = image.shape[:2]
+    camera = resolve_camera(camera_spec, w, h, source.calib)
+    right = None
+    if source.right is not None:
+        right = read_image_rgb(source.right)
+        if right.shape[:2] != (h, w):
+            right = cv2.resize(right, (w, h), interpolation=cv2.INTER_AREA)
+    gt = valid = None
+    if source.gt is not None:
+        gt, valid = read_gt(source.gt, camera, w, h)
+    return Frame(source.name, image, camera, right, gt, valid)
+
+
+# ---------------------------------------------------------------- running the methods
+
+def open_pipeline(checkpoint: str | None):
+    """``svs_model.load_pipeline`` with a hint on how to get the shipped checkpoint."""
+    from svs_model import load_pipeline
+
+    try:
+        # a user checkpoint brings its own preset; the default is the shipped tiny one
+        return load_pipeline(checkpoint, preset=None) if checkpoint else load_pipeline()
+    except SVSError as e:
+        raise SVSError(f"{e} (omit --checkpoint to use the shipped default, or see "
+                       "svs_model/weights/README.md; `svs train` makes new ones)") from None
+
+
+def sgbm_disparity(left: np.ndarray, right: np.ndarray) -> np.ndarray | None:
+    """OpenCV SGBM disparity (< 0 = no estimate) when the baselines module is installed."""
+    try:
+        from svs_model.stereo_baselines import opencv_disparity
+    except ModuleNotFoundError:
+        return None
+    return opencv_disparity(left, right, method="sgbm")
+
+
+def compute_methods(pipeline, frame: Frame, with_stereo: bool = True) -> FrameResult:
+    """Run SVS on ``frame`` and derive every method the frame allows.
+
+    SVS and its primitive disparity always; stereo on the real right view and OpenCV SGBM
+    when the frame has a right view (``with_stereo``); the ground truth when given.
+    """
+    h, w = frame.image.shape[:2]
+    pred = pipeline.predict(frame.image, camera=frame.camera, mode="svs")
+    res = FrameResult(frame, pred)
+    res.disparities[SVS] = pred.disparity_px.astype(np.float32)
+    res.disparities[PRIMITIVE] = resize_disparity(pred.prob_disparity, w, h)
+    if frame.right is not None and with_stereo:
+        stereo = pipeline.predict(frame.image, right=frame.right, camera=frame.camera,
+                                  mode="stereo_gt_right")
+        res.disparities[STEREO] = stereo.disparity_px.astype(np.float32)
+        sgbm = sgbm_disparity(frame.image, frame.right)
+        if sgbm is not None:
+            res.disparities[SGBM] = np.maximum(sgbm, 0).astype(np.float32)
+            res.valid[SGBM] = sgbm > 0
+    if frame.gt_disparity_px is not None:
+        res.disparities[GROUND_TRUTH] = frame.gt_disparity_px
+        res.valid[GROUND_TRUTH] = frame.gt_valid
+    for m, d in res.disparities.items():
+        res.valid.setdefault(m, np.isfinite(d) & (d > 0))
+    return res
+
+
+class FrameResults:
+    """Frame index -> FrameResult, loading and predicting on demand, keeping the last few.
+
+    Args:
+        sources: the frames. pipeline: has ``predict`` (an SVSPipeline).
+        camera_spec: how to get each frame's camera. keep: results kept in memory.
+    """
+
+    def __init__(self, sources: list[FrameSource], pipeline, camera_spec: CameraSpec = CameraSpec(),
+                 keep: int = 4):
+        self.sources = sources
+        self.pipeline = pipeline
+        self.camera_spec = camera_spec
+        self.keep = keep
+        self._cache: dict[int, FrameResult] = {}
+
+    def __len__(self) -> int:
+        return len(self.sources)
+
+    @property
+    def names(self) -> list[str]:
+        return [s.name for s in self.sources]
+
+    def __call__(self, index: int) -> FrameResult:
+        if index not in self._cache:
+            if len(self._cache) >= self.keep:
+                self._cache.pop(next(iter(self._cache)))
+            frame = load_frame(self.sources[index], self.camera_spec)
+            self._cache[index] = compute_methods(self.pipeline, frame)
+        return self._cache[index]
+
+    def iter_results(self, skip_bad: bool = True):
+        """Every frame in order; with ``skip_bad`` an unreadable frame is skipped with a warning."""
+        for i in range(len(self.sources)):
+            try:
+                yield self(i)
+            except SVSError as e:
+                if not skip_bad:
+                    raise
+                print(f"warning: {e}; skipped", file=sys.stderr)

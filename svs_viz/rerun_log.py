@@ -1,0 +1,233 @@
+"""Log SVS frames to rerun (rerun-sdk 0.41): one frame per step of the ``frame`` timeline.
+
+Entity layout (all under the recording root):
+    input, right/synthetic, right/real            rr.Image
+    prob_volume                                   rr.Tensor (disparity, height, width), float16
+    disparity/primitive, disparity/final, error   rr.Image, fixed colour range across frames
+    depth                                         rr.DepthImage(meter=1, depth_range=(0, cap))
+    entropy                                       rr.Image (0 .. log D)
+    metrics/<name>/<method>                       rr.Scalars (D1-all %, AbsRel) when GT is given
+    world                                         rr.ViewCoordinates.RDF (OpenCV camera frame)
+    world/camera                                  rr.Transform3D (the camera at the origin)
+    world/camera/image                            rr.Pinhole + rr.Image (the frustum)
+    world/points                                  rr.Points3D capped at the depth cap
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import socket
+import subprocess
+import sys
+import tempfile
+from collections.abc import Iterable
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from svs_model.errors import SVSError
+from svs_model.geometry import disparity_to_depth, point_cloud
+from svs_model.io_utils import atomic_path
+from svs_viz.frames import GROUND_TRUTH, PRIMITIVE, SVS, FrameResult
+from svs_viz.panels import disparity_panel, entropy_panel, error_panel
+
+APP_ID = "svs"
+METHOD_SLUGS = {SVS: "svs", PRIMITIVE: "primitive", "stereo (real right view)": "stereo",
+                "OpenCV SGBM": "sgbm"}
+
+
+@dataclass(frozen=True)
+class LogSettings:
+    """What to log and how small.
+
+    depth_cap_m: farthest depth in the cloud and the depth colour range.
+    max_disp_px: top of the disparity colour range (None: (D-1) * W / w_net of the first frame).
+    volume_stride: spatial subsampling of the probability volume (2 = quarter the pixels;
+        the tensor view only needs to pick channels). point_stride: of the cloud.
+    """
+
+    depth_cap_m: float = 80.0
+    max_disp_px: float | None = None
+    volume_stride: int = 2
+    point_stride: int = 2
+
+
+def blueprint(has_gt: bool = True, has_right: bool = True):
+    """Default layout: 2D panels on the left, tensor + 3D + metrics on the right."""
+    import rerun.blueprint as rrb
+
+    views_2d = [rrb.Spatial2DView(origin="input", name="input"),
+                rrb.Spatial2DView(origin="right/synthetic", name="synthetic right view")]
+    if has_right:
+        views_2d.append(rrb.Spatial2DView(origin="right/real", name="real right view"))
+    views_2d += [rrb.Spatial2DView(origin="disparity/primitive", name="primitive disparity"),
+                 rrb.Spatial2DView(origin="disparity/final", name="final disparity"),
+                 rrb.Spatial2DView(origin="depth", name="depth (m)"),
+                 rrb.Spatial2DView(origin="entropy", name="entropy (uncertainty)")]
+    if has_gt:
+        views_2d.append(rrb.Spatial2DView(origin="error", name="error (KITTI log colours)"))
+    right_col = [rrb.Spatial3DView(origin="world", name="point cloud"),
+                 rrb.TensorView(origin="prob_volume", name="probability volume P_d")]
+    if has_gt:
+        right_col.append(rrb.Horizontal(rrb.TimeSeriesView(origin="metrics/d1_all", name="D1-all %"),
+                                        rrb.TimeSeriesView(origin="metrics/abs_rel", name="AbsRel")))
+    return rrb.Blueprint(
+        rrb.Horizontal(rrb.Grid(*views_2d, grid_columns=2),
+                       rrb.Vertical(*right_col, row_shares=[3, 2, 1][:len(right_col)]),
+                       column_shares=[3, 2]),
+        collapse_panels=True)
+
+
+def _pinhole(camera):
+    import rerun as rr
+
+    return rr.Pinhole(image_from_camera=[[camera.fx, 0, camera.cx], [0, camera.fy, camera.cy], [0, 0, 1]],
+                      resolution=[camera.width, camera.height], camera_xyz=rr.ViewCoordinates.RDF,
+                      image_plane_distance=1.0)
+
+
+def frame_metrics(result: FrameResult, depth_cap_m: float) -> dict[str, dict[str, float]]:
+    """D1-all (%) and AbsRel of every predicted method against the GT: name -> method -> value."""
+    from svs_model.metrics import d1_all, depth_metrics
+
+    if GROUND_TRUTH not in result.disparities:
+        return {}
+    gt, valid = result.frame.gt_disparity_px, result.frame.gt_valid
+    cam = result.frame.camera
+    gt_depth = disparity_to_depth(gt, cam.fx, cam.baseline_m) * valid
+    out: dict[str, dict[str, float]] = {"d1_all": {}, "abs_rel": {}}
+    if not valid.any():
+        return {}
+    for method, disp in result.disparities.items():
+        if method == GROUND_TRUTH:
+            continue
+        slug = METHOD_SLUGS.get(method, method)
+        out["d1_all"][slug] = d1_all(disp, gt, valid)
+        pred_depth = np.clip(result.depth_m(method), 1e-3, depth_cap_m)
+        if ((gt_depth > 1e-3) & (gt_depth < depth_cap_m)).any():
+            out["abs_rel"][slug] = depth_metrics(gt_depth, pred_depth, 1e-3, depth_cap_m,
+                                                 crop=None)["abs_rel"]
+    return out
+
+
+def log_frame(rec, index: int, result: FrameResult, settings: LogSettings) -> None:
+    """Log every layer of one frame at ``frame`` = ``index`` into recording ``rec``."""
+    import rerun as rr
+
+    rec.set_time("frame", sequence=index)
+    pred, frame = result.prediction, result.frame
+    max_disp = settings.max_disp_px or result.max_disparity_px
+    rec.log("input", rr.Image(frame.image))
+    rec.log("right/synthetic", rr.Image(pred.right_view))
+    if frame.right is not None:
+        rec.log("right/real", rr.Image(frame.right))
+    s = max(1, settings.volume_stride)
+    volume = np.ascontiguousarray(pred.prob_volume[:, ::s, ::s], dtype=np.float16)
+    rec.log("prob_volume", rr.Tensor(volume, dim_names=("disparity", "height", "width"),
+                                     value_range=(0.0, 1.0)))
+    rec.log("disparity/primitive", rr.Image(disparity_panel(result.disparities[PRIMITIVE], max_disp)))
+    rec.log("disparity/final", rr.Image(disparity_panel(result.disparities[SVS], max_disp)))
+    depth = result.depth_m(SVS)
+    rec.log("depth", rr.DepthImage(np.where(depth <= settings.depth_cap_m, depth, 0).astype(np.float32),
+                                   meter=1.0, depth_range=(0.0, settings.depth_cap_m)))
+    rec.log("entropy", rr.Image(entropy_panel(result.entropy(), pred.num_disparities)))
+    if GROUND_TRUTH in result.disparities:
+        rec.log("error", rr.Image(error_panel(result.disparities[SVS], frame.gt_disparity_px,
+                                              frame.gt_valid)))
+        for name, per_method in frame_metrics(result, settings.depth_cap_m).items():
+            for slug, value in per_method.items():
+                rec.log(f"metrics/{name}/{slug}", rr.Scalars(value))
+    rec.log("world/camera/image", _pinhole(frame.camera), rr.Image(frame.image))
+    pts, cols, _ = point_cloud(depth, frame.camera, frame.image, depth_cap_m=settings.depth_cap_m,
+                               stride=settings.point_stride)
+    rec.log("world/points", rr.Points3D(pts, colors=cols, radii=rr.Radius.ui_points(1.5)))
+
+
+def _log_static(rec) -> None:
+    import rerun as rr
+
+    rec.log("world", rr.ViewCoordinates.RDF, static=True)
+    rec.log("world/camera", rr.Transform3D(translation=[0.0, 0.0, 0.0]), static=True)
+
+
+def new_recording(recording_id: str | None = None):
+    import rerun as rr
+
+    return rr.RecordingStream(APP_ID, recording_id=recording_id)
+
+
+def write_rrd(results: Iterable[FrameResult], out: str | os.PathLike,
+              settings: LogSettings = LogSettings(), has_gt: bool = True,
+              has_right: bool = True) -> Path:
+    """Log ``results`` (frame 0, 1, ...) into ``out`` (.rrd), atomically. Returns ``out``."""
+    out = Path(out)
+    if out.suffix != ".rrd":
+        raise SVSError(f"{out}: --rrd output must end in .rrd")
+    with atomic_path(out) as tmp:
+        rec = new_recording()
+        rec.save(tmp, default_blueprint=blueprint(has_gt, has_right))
+        _log_static(rec)
+        n = 0
+        for i, result in enumerate(results):
+            log_frame(rec, i, result, settings)
+            n += 1
+        rec.flush()
+        rec.disconnect()
+        if n == 0:
+            raise SVSError(f"{out}: no frames to log")
+    return out
+
+
+def spawn_viewer(results: Iterable[FrameResult], settings: LogSettings = LogSettings(),
+                 has_gt: bool = True, has_right: bool = True) -> None:
+    """Stream ``results`` to a native rerun viewer started for the purpose."""
+    rec = new_recording()
+    rec.spawn(default_blueprint=blueprint(has_gt, has_right))
+    _log_static(rec)
+    for i, result in enumerate(results):
+        log_frame(rec, i, result, settings)
+    rec.flush()
+
+
+def port_is_free(host: str, port: int) -> bool:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        try:
+            s.bind((host, port))
+        except OSError:
+            return False
+    return True
+
+
+def serve_rrd(rrd: Path, host: str = "127.0.0.1", web_port: int = 9090, grpc_port: int = 9876,
+              wait: bool = True) -> subprocess.Popen:
+    """Serve ``rrd`` in rerun's web viewer on ``host`` (the rerun CLI binds both its HTTP and
+    gRPC ports there). Blocks until Ctrl+C when ``wait``; returns the process otherwise."""
+    for what, port in (("--web-port", web_port), ("gRPC", grpc_port)):
+        if not port_is_free(host, port):
+            raise SVSError(f"port {port} ({what}) on {host} is in use; pick another "
+                           f"(e.g. --web-port {web_port + 10})")
+    cmd = [sys.executable, "-m", "rerun", "--serve-web", "--bind", host,
+           "--web-viewer-port", str(web_port), "--port", str(grpc_port), str(rrd)]
+    env = dict(os.environ, RERUN_ANALYTICS="false")
+    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    url = (f"http://{host}:{web_port}/?url=rerun%2Bhttp%3A%2F%2F{host}%3A{grpc_port}%2Fproxy")
+    print(f"rerun web viewer: {url}  (Ctrl+C to stop)", file=sys.stderr)
+    if not wait:
+        return proc
+    try:
+        proc.wait()
+    except KeyboardInterrupt:
+        proc.terminate()
+        proc.wait(timeout=10)
+    return proc
+
+
+def temp_rrd_dir() -> Path:
+    """A private temp folder for an .rrd that only lives while it is served."""
+    d = Path(tempfile.mkdtemp(prefix="svs-rrd-"))
+    import atexit
+
+    atexit.register(shutil.rmtree, d, ignore_errors=True)
+    return d

@@ -1,0 +1,155 @@
+"""Headless .rrd generation: log frames, read the recording back with rerun's chunk reader,
+check entities, shapes, the time axis and the metrics; `rerun rrd verify` passes."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from viz_fakes import FakePipeline, textured_image
+
+from svs_model.camera import kitti_default_camera
+from svs_model.errors import SVSError
+from svs_model.geometry import point_cloud
+from svs_viz.frames import GROUND_TRUTH, SVS, Frame, compute_methods
+from svs_viz.rerun_log import LogSettings, blueprint, frame_metrics, write_rrd
+
+H, W = 96, 320
+
+
+def make_result(seed: int = 0, with_gt: bool = True, scale_gt: float = 1.0):
+    pipe = FakePipeline(net_wh=(160, 48), num_disparities=17)
+    img = textured_image(H, W, seed)
+    cam = kitti_default_camera(W, H)
+    frame = Frame(f"f{seed}", img, cam, right=np.roll(img, -2, axis=1))
+    res = compute_methods(pipe, frame)
+    if with_gt:
+        gt = res.disparities[SVS] * scale_gt
+        frame.gt_disparity_px, frame.gt_valid = gt, gt > 0
+        res.disparities[GROUND_TRUTH], res.valid[GROUND_TRUTH] = gt, gt > 0
+    return res
+
+
+def read_rrd(path: Path) -> dict[str, list[dict]]:
+    """entity path -> rows (dicts of column -> python value), static rows included."""
+    from rerun import chunk
+
+    out: dict[str, list[dict]] = {}
+    for c in chunk.RrdReader(path).stream().to_chunks():
+        rb = c.to_record_batch()
+        cols = {n: rb.column(n).to_pylist() for n in rb.schema.names if n not in ("rerun.controls.RowId", "log_time")}
+        for i in range(rb.num_rows):
+            out.setdefault(c.entity_path, []).append({n: v[i] for n, v in cols.items()})
+    return out
+
+
+def _tensor_buffer_kind(path: Path) -> str:
+    """Name of the union variant holding the logged tensor's buffer (F16, F32, U8, ...)."""
+    from rerun import chunk
+
+    for c in chunk.RrdReader(path).stream().to_chunks():
+        if c.entity_path == "/prob_volume":
+            col = c.to_record_batch().column("Tensor:data")
+            buf = col.flatten().field("buffer")
+            return buf.type.field(int(buf.type_codes[0].as_py())).name
+    raise AssertionError("no /prob_volume")
+
+
+@pytest.fixture(scope="module")
+def recording(tmp_path_factory):
+    results = [make_result(0), make_result(1)]
+    path = write_rrd(results, tmp_path_factory.mktemp("rrd") / "rec.rrd", LogSettings(depth_cap_m=60.0))
+    return path, results, read_rrd(path)
+
+
+def test_entities_and_time_axis(recording):
+    _, _, ents = recording
+    for e in ("/input", "/right/synthetic", "/right/real", "/prob_volume", "/disparity/primitive",
+              "/disparity/final", "/depth", "/entropy", "/error", "/world/camera/image",
+              "/world/points", "/metrics/d1_all/svs", "/metrics/abs_rel/svs"):
+        assert e in ents, e
+        assert sorted(r["frame"] for r in ents[e]) == [0, 1], e
+    assert "/world" in ents and ents["/world"][0].get("frame") is None  # static view coordinates
+
+
+def test_prob_volume_is_named_float16_tensor(recording):
+    _, results, ents = recording
+    data = ents["/prob_volume"][0]["Tensor:data"][0]
+    d, h, w = results[0].prediction.prob_volume.shape
+    assert data["names"] == ["disparity", "height", "width"]
+    assert data["shape"] == [d, (h + 1) // 2, (w + 1) // 2]   # volume_stride 2
+    logged = np.asarray(data["buffer"], np.float32).reshape(data["shape"])
+    assert _tensor_buffer_kind(recording[0]) == "F16"
+    expect = results[0].prediction.prob_volume[:, ::2, ::2]
+    np.testing.assert_allclose(logged, expect, atol=1e-3)
+
+
+def test_depth_image_metres_and_fixed_range(recording):
+    _, _, ents = recording
+    rows = ents["/depth"]
+    for r in rows:
+        assert r["DepthImage:meter"] == [1.0]
+        assert r["DepthImage:depth_range"] == [[0.0, 60.0]]
+        fmt = r["DepthImage:format"][0]
+        assert (fmt["width"], fmt["height"]) == (W, H)
+
+
+def test_pinhole_and_point_cloud(recording):
+    _, results, ents = recording
+    cam = results[0].frame.camera
+    pin = [r for r in ents["/world/camera/image"] if r.get("Pinhole:image_from_camera")][0]
+    k = np.asarray(pin["Pinhole:image_from_camera"][0]).reshape(3, 3).T   # column-major
+    np.testing.assert_allclose(k, [[cam.fx, 0, cam.cx], [0, cam.fy, cam.cy], [0, 0, 1]], rtol=1e-6)
+    assert pin["Pinhole:resolution"][0] == [W, H]
+    rows = sorted(ents["/world/points"], key=lambda r: r["frame"])
+    pts, _, _ = point_cloud(results[0].depth_m(SVS), cam, results[0].frame.image, depth_cap_m=60.0, stride=2)
+    logged = np.asarray(rows[0]["Points3D:positions"], np.float32)
+    assert logged.shape == pts.shape and len(pts) > 0
+    np.testing.assert_allclose(logged, pts, rtol=1e-6)
+    assert logged[:, 2].max() <= 60.0
+
+
+def test_metrics_match_independent_computation():
+    exact = frame_metrics(make_result(0, scale_gt=1.0), 80.0)
+    assert exact["d1_all"]["svs"] == pytest.approx(0.0)
+    assert exact["abs_rel"]["svs"] == pytest.approx(0.0, abs=1e-6)
+    # GT 1.5x the prediction: |d - d*| = d*/3 > 5 %, and > 3 px wherever d* > 9 px
+    res = make_result(0, scale_gt=1.5)
+    gt = res.disparities[GROUND_TRUTH]
+    m = frame_metrics(res, 80.0)
+    assert m["d1_all"]["svs"] == pytest.approx(100.0 * np.mean(gt[gt > 0] / 3 > 3.0), abs=1e-6)
+    # depth_pred = 1.5 depth_gt -> AbsRel = 0.5 (within the cap)
+    assert m["abs_rel"]["svs"] == pytest.approx(0.5, abs=0.02)
+
+
+def test_rrd_verify_passes(recording):
+    path, _, _ = recording
+    rerun_cli = Path(sys.executable).with_name("rerun")
+    proc = subprocess.run([str(rerun_cli), "rrd", "verify", str(path)], capture_output=True, text=True,
+                          timeout=120, env={"RERUN_ANALYTICS": "false", "PATH": str(rerun_cli.parent)})
+    assert proc.returncode == 0, proc.stderr
+
+
+def test_write_is_atomic(tmp_path):
+    def frames():
+        yield make_result(0)
+        raise SVSError("frame 1: broken")
+
+    out = tmp_path / "x.rrd"
+    with pytest.raises(SVSError):
+        write_rrd(frames(), out)
+    assert list(tmp_path.iterdir()) == []
+    with pytest.raises(SVSError, match="no frames"):
+        write_rrd([], out)
+    with pytest.raises(SVSError, match=r"\.rrd"):
+        write_rrd([make_result(0)], tmp_path / "x.txt")
+
+
+def test_blueprint_builds():
+    import rerun.blueprint as rrb
+
+    assert isinstance(blueprint(True, True), rrb.Blueprint)
+    assert isinstance(blueprint(False, False), rrb.Blueprint)

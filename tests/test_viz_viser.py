@@ -1,0 +1,177 @@
+"""Server-side tests of the viser explorer: GUI values drive the scene, callbacks survive
+exceptions, the port is checked, clicks map to pixels, export writes the shown cloud."""
+
+from __future__ import annotations
+
+import socket
+import urllib.request
+
+import numpy as np
+import pytest
+from viz_fakes import FakePipeline, peak_disparity, textured_image
+
+from svs_model.camera import kitti_default_camera
+from svs_model.errors import SVSError
+from svs_viz.export import read_cloud
+from svs_viz.frames import GROUND_TRUTH, SVS, Frame, compute_methods
+from svs_viz.viser_app import Explorer, check_port_free, start_server
+
+H, W = 96, 320
+NET_WH, D = (160, 48), 17
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def make_results(n: int = 2):
+    pipe = FakePipeline(NET_WH, D)
+    out = []
+    for i in range(n):
+        img = textured_image(H, W, i)
+        frame = Frame(f"f{i}", img, kitti_default_camera(W, H), right=np.roll(img, -2, axis=1))
+        res = compute_methods(pipe, frame)
+        gt = res.disparities[SVS] * 1.1
+        frame.gt_disparity_px, frame.gt_valid = gt, gt > 0
+        res.disparities[GROUND_TRUTH], res.valid[GROUND_TRUTH] = gt, gt > 0
+        out.append(res)
+    return out
+
+
+@pytest.fixture(scope="module")
+def app(tmp_path_factory):
+    results = make_results()
+    server = start_server("127.0.0.1", free_port())
+    explorer = Explorer(server, lambda i: results[i], len(results), ["a", "b"],
+                        out_dir=tmp_path_factory.mktemp("export"), depth_cap_m=80.0)
+    yield explorer
+    server.stop()
+
+
+def test_binds_localhost_and_serves(app):
+    assert app.server.get_host() == "127.0.0.1"
+    with urllib.request.urlopen(f"http://127.0.0.1:{app.server.get_port()}/", timeout=10) as r:
+        assert r.status == 200
+
+
+def test_channel_slider_changes_slice(app):
+    app.channel.value = 3
+    a = app.slice_image.image.copy()
+    app.channel.value = 9
+    b = app.slice_image.image.copy()
+    assert a.shape == (NET_WH[1], NET_WH[0], 3)
+    assert not np.array_equal(a, b)
+    # magenta winners are exactly the pixels whose peak rounds to channel 9
+    winners = np.all(b == (255, 0, 255), axis=-1)
+    expect = app.result.argmax() == 9
+    np.testing.assert_array_equal(winners, expect)
+    assert expect.any()
+
+
+def test_depth_cap_filters_cloud(app):
+    app.colour_mode.value = "RGB"
+    app.depth_cap.value = 80.0
+    full = app.visible_points
+    app.depth_cap.value = 15.0
+    capped = app.visible_points
+    depth = app._cloud(app.method.value).depth_m
+    assert capped == int((depth <= 15.0).sum()) < full
+    assert app.current_cloud().points[:, 2].max() <= 15.0
+    app.depth_cap.value = 80.0
+
+
+def test_colour_modes_recolour(app):
+    app.colour_mode.value = "RGB"
+    rgb = app.current_cloud().colours.copy()
+    app.colour_mode.value = "depth"
+    dep = app.current_cloud().colours.copy()
+    app.colour_mode.value = "error"
+    err = app.current_cloud().colours.copy()
+    assert rgb.shape == dep.shape == err.shape
+    assert not np.array_equal(rgb, dep) and not np.array_equal(rgb, err)
+    app.colour_mode.value = "RGB"
+
+
+def test_method_dropdown_and_gt_overlay(app):
+    assert set(app.method.options) >= {SVS, "primitive disparity", GROUND_TRUTH}
+    before = app.panels["disparity"].image.copy()
+    app.method.value = "stereo (real right view)"   # the fake adds 0.5 px in this mode
+    assert not np.array_equal(before, app.panels["disparity"].image)
+    app.overlay_gt.value = True
+    assert app.gt_handle is not None
+    app.overlay_gt.value = False
+    assert app.gt_handle is None
+    app.method.value = SVS
+
+
+def test_click_frustum_and_cloud_pick_pixels(app):
+    cam = app.result.frame.camera
+    # a ray from the camera centre through pixel (u, v) crosses the frustum image at (u, v)
+    u, v = 250.5, 30.5
+    direction = np.array([(u - cam.width / 2) / cam.fy, (v - cam.height / 2) / cam.fy, 1.0])
+    assert app.pick_pixel(np.zeros(3), direction) == (250, 30)
+    # from behind the frustum plane, aiming at one cloud point, the point's pixel is picked
+    cloud = app.current_cloud()
+    i = len(cloud) // 2
+    origin = np.array([0.0, -3.0, 5.0])
+    target = cloud.points[i].astype(np.float64)
+    picked = app.pick_pixel(origin, target - origin)
+    vv, uu = divmod(int(cloud.pixel_index[i]), cam.width)
+    # nearest-to-viewer point along the ray: the target or one in front of it on the same ray
+    assert picked is not None
+    assert abs(picked[0] - uu) <= 8 and abs(picked[1] - vv) <= 8
+
+
+def test_select_pixel_plots_distribution(app):
+    before = app.pixel_plot.image.copy()
+    app.select_pixel(100, 60)
+    assert not np.array_equal(before, app.pixel_plot.image)
+    un, vn = (100 + 0.5) * NET_WH[0] / W - 0.5, (60 + 0.5) * NET_WH[1] / H - 0.5
+    peak = peak_disparity(NET_WH[1], NET_WH[0], D)[round(vn), round(un)]
+    assert f"argmax d = {round(peak)}" in app.pixel_md.content
+
+
+def test_navigation_changes_frame(app):
+    first = app.panels["input"].image.copy()
+    app.nav.value = "next"
+    assert app.index == 1
+    assert not np.array_equal(first, app.panels["input"].image)
+    app.nav.value = "previous"
+    assert app.index == 0
+
+
+def test_callback_exception_is_survived(app, monkeypatch):
+    def boom():
+        raise RuntimeError("injected failure")
+
+    n = len(app.errors)
+    monkeypatch.setattr(app, "update_slice", boom)
+    app.channel.value = 5 if app.channel.value != 5 else 6   # must not raise
+    assert len(app.errors) == n + 1 and "injected failure" in app.errors[-1]
+    assert "injected failure" in app.status_md.content
+    monkeypatch.undo()
+    app.channel.value = 2
+    with urllib.request.urlopen(f"http://127.0.0.1:{app.server.get_port()}/", timeout=10) as r:
+        assert r.status == 200
+
+
+def test_export_writes_shown_cloud(app):
+    app.depth_cap.value = 30.0
+    path = app.export()
+    pts, cols = read_cloud(path)
+    assert len(pts) == app.visible_points
+    np.testing.assert_allclose(pts, app.current_cloud().points, atol=1e-5)
+    app.depth_cap.value = 80.0
+
+
+def test_port_in_use_is_one_line_error():
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        s.listen(1)
+        port = s.getsockname()[1]
+        with pytest.raises(SVSError, match=rf"port {port} .* in use.*--port {port + 1}"):
+            check_port_free("127.0.0.1", port)
+        with pytest.raises(SVSError, match="in use"):
+            start_server("127.0.0.1", port)
