@@ -1,0 +1,68 @@
+"""``svs train vsn|smn|e2e|recipe``: the three training stages and the tiny recipe.
+
+Runs unchanged under ``torchrun --nproc_per_node N -m svs_model.cli.main train ...``
+(DistributedDataParallel, gloo on CPU / nccl on GPU; rank 0 writes)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from svs_model.errors import SVSError
+
+STAGE_CHOICES = ("vsn", "smn", "e2e", "recipe")
+
+
+def train(
+    stage: Annotated[str, typer.Argument(help="vsn, smn, e2e, or recipe (all stages of the preset's recipe)")],
+    out: Annotated[Path, typer.Option("--out", help="output folder (training state in OUT/last, checkpoint in OUT/<preset>-<stage>, e.g. OUT/tiny-vsn)")],
+    preset: Annotated[str, typer.Option("--preset", help="tiny or paper (model size and hyper-parameters)")] = "tiny",
+    data: Annotated[str | None, typer.Option("--data", help="synth-driving, synth-flying, kitti-raw, kitti2015 or sceneflow (default: the recipe's)")] = None,
+    root: Annotated[Path | None, typer.Option("--root", help="dataset folder; for synth-* an SVS-Synth scene cache (rendered on first use)")] = None,
+    steps: Annotated[int | None, typer.Option("--steps", help="optimiser steps (default: the recipe's)")] = None,
+    batch_size: Annotated[int | None, typer.Option("--batch-size", help="samples per step and process")] = None,
+    lr: Annotated[float | None, typer.Option("--lr", help="base learning rate")] = None,
+    vsn_from: Annotated[str | None, typer.Option("--vsn-from", help="checkpoint whose VSN initialises this run (e2e)")] = None,
+    smn_from: Annotated[str | None, typer.Option("--smn-from", help="checkpoint whose SMN initialises this run (smn finetune, e2e)")] = None,
+    resume: Annotated[bool, typer.Option("--resume", help="continue from OUT/last exactly where it stopped")] = False,
+    seed: Annotated[int, typer.Option("--seed", help="seed of initialisation, data order and augmentation")] = 0,
+    rerun: Annotated[Path | None, typer.Option("--rerun", help="log training curves and sample predictions to this .rrd")] = None,
+    device: Annotated[str, typer.Option("--device", help="auto, cpu or cuda")] = "auto",
+    amp: Annotated[bool, typer.Option("--amp", help="mixed precision (CUDA only)")] = False,
+    num_scenes: Annotated[int | None, typer.Option("--num-scenes", help="SVS-Synth training scenes (default: the recipe's)")] = None,
+    workers: Annotated[int | None, typer.Option("--workers", help="DataLoader worker processes")] = None,
+    progress: Annotated[bool, typer.Option("--progress/--no-progress", help="show the progress bar")] = True,
+) -> None:
+    """Train the VSN (self-supervised), the SMN (disparity supervision) or both end to end."""
+    from dataclasses import replace
+
+    from svs_model.train.recipes import get_recipe, override
+    from svs_model.train.stages import StageRun, run_recipe, run_stage
+
+    if stage not in STAGE_CHOICES:
+        raise SVSError(f"unknown stage {stage!r}; choose one of {', '.join(STAGE_CHOICES)}")
+    if num_scenes is not None and num_scenes < 1:
+        raise SVSError(f"--num-scenes must be >= 1, got {num_scenes}")
+    if workers is not None and workers < 0:
+        raise SVSError(f"--workers must be >= 0, got {workers}")
+    if rerun is not None and rerun.suffix != ".rrd":
+        raise SVSError(f"--rerun {rerun}: expected a .rrd file name")
+    if root is not None and data is not None and not data.startswith("synth-") and not root.is_dir():
+        raise SVSError(f"{root}: --root folder not found")
+    recipe = get_recipe(preset)
+    if stage == "recipe":
+        if data is not None or vsn_from or smn_from:
+            raise SVSError("train recipe sets --data, --vsn-from and --smn-from per stage; drop them")
+        run_recipe(preset, out, root=root, seed=seed, resume=resume, device=device, amp=amp,
+                   rerun_path=rerun, steps=steps, batch_size=batch_size, lr=lr, num_scenes=num_scenes,
+                   num_workers=workers, progress=progress)
+        return
+    stage_recipe = override(recipe.stage(stage, data), steps=steps, batch_size=batch_size, lr=lr, data=data)
+    if num_scenes is not None:
+        stage_recipe = replace(stage_recipe, num_scenes=num_scenes)
+    run = StageRun(recipe=stage_recipe, preset=preset, out_dir=out, checkpoint_dir=out / f"{preset}-{stage}",
+                   root=root, seed=seed, resume=resume, device=device, amp=amp, rerun_path=rerun,
+                   vsn_from=vsn_from, smn_from=smn_from, num_workers=workers, progress=progress)
+    run_stage(run)

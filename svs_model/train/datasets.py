@@ -1,0 +1,393 @@
+"""Training data: sources of StereoSamples (the readers, SVS-Synth on the fly or from an
+on-disk scene cache) and the torch Datasets of the three stages, which augment
+(svs_model.data.augment) and turn samples into tensors.
+
+Seeds. SVS-Synth scene ``i`` of a training set is ``render_scene(seed=i)``. Held-out
+validation scenes start at ``VAL_SEED_OFFSET`` and evaluation's test scenes at
+``TEST_SEED_OFFSET`` (the eval helper renders seed 10_000_000 + k): training seeds stay
+below both, so no test scene is ever trained on.
+
+Keys. The loop's sampler hands ``(index, (seed, epoch))``; the sample's augmentation draws
+from ``numpy.random.default_rng([seed, epoch, index])``, which makes the data a pure
+function of the key (exact resume, any number of workers). A plain int key (validation)
+means no augmentation.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Sequence
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import replace
+from multiprocessing import get_context
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch.utils.data import Dataset
+
+from svs_model.camera import KITTI_SIZE_WH, Camera
+from svs_model.data.augment import (
+    PAPER_E2E_WH,
+    PAPER_VSN_BASE_SCALE,
+    PAPER_VSN_WH,
+    e2e_augment,
+    resize_sample,
+    smn_augment,
+    vsn_augment,
+)
+from svs_model.data.sample import StereoSample
+from svs_model.errors import SVSError
+from svs_model.io_utils import atomic_path
+
+# Evaluation renders its SVS-Synth test scenes from this seed upwards; training never does.
+TEST_SEED_OFFSET = 10_000_000
+# Held-out scenes used for the metrics written into a training checkpoint.
+VAL_SEED_OFFSET = 9_000_000
+SYNTH_MODES = {"synth-driving": "driving", "synth-flying": "flying"}
+SPARSE_DATA = ("kitti-raw", "kitti2015")
+CACHE_VERSION = 1
+
+Key = int | tuple[int, tuple[int, int]]
+
+
+def key_rng(key: Key) -> tuple[int, np.random.Generator | None]:
+    """(index, augmentation rng or None) of a dataset key."""
+    if isinstance(key, (tuple, list)):
+        index, (seed, epoch) = key
+        return int(index), np.random.default_rng([int(seed), int(epoch), int(index)])
+    return int(key), None
+
+
+def check_train_seeds(first: int, count: int) -> None:
+    """Training scene seeds must stay below the validation and test ranges."""
+    if first < 0 or first + count > VAL_SEED_OFFSET:
+        raise SVSError(f"training scene seeds {first}..{first + count - 1} must lie in "
+                       f"0..{VAL_SEED_OFFSET - 1} (validation starts at {VAL_SEED_OFFSET}, "
+                       f"test scenes at {TEST_SEED_OFFSET})")
+
+
+# ----------------------------------------------------------------------------- SVS-Synth cache
+
+
+def scene_cache_path(cache_dir: Path, mode: str, seed: int, size_wh: tuple[int, int]) -> Path:
+    return Path(cache_dir) / f"{mode}_{size_wh[0]}x{size_wh[1]}_v{CACHE_VERSION}" / f"{seed:08d}.npz"
+
+
+def _camera_array(cam: Camera) -> np.ndarray:
+    return np.array([cam.fx, cam.fy, cam.cx, cam.cy, cam.baseline_m, cam.width, cam.height], np.float64)
+
+
+def _camera_from_array(a: np.ndarray) -> Camera:
+    fx, fy, cx, cy, b, w, h = (float(x) for x in a)
+    return Camera(fx, fy, cx, cy, b, int(w), int(h))
+
+
+def render_sample(mode: str, seed: int, size_wh: tuple[int, int]) -> StereoSample:
+    """One SVS-Synth scene as a StereoSample (dense disparity; the sky is invalid)."""
+    from svs_model.data.synth import SynthOptions, render_scene, scene_to_sample
+
+    # No Velodyne sweep: training uses the dense disparity.
+    scene = render_scene(seed, width=size_wh[0], height=size_wh[1], mode=mode, options=SynthOptions(lidar=False))
+    sample = scene_to_sample(scene)
+    sample.meta = {**sample.meta, "dataset": f"synth-{mode}", "seed": seed}
+    return sample
+
+
+def write_scene_npz(path: Path, sample: StereoSample) -> None:
+    """left, right (H, W, 3) uint8; disparity_px (H, W) float32; valid, noc_mask (H, W)
+    bool; obj_map (H, W) uint8; camera (7,) float64 — written atomically, no pickles."""
+    h, w = sample.left.shape[:2]
+    arrays = {"left": sample.left, "right": sample.right, "disparity_px": sample.disparity_px,
+              "camera": _camera_array(sample.camera)}
+    for name in ("valid", "noc_mask", "obj_map"):
+        value = getattr(sample, name)
+        if value is not None:
+            arrays[name] = value
+    if sample.valid is None:
+        arrays["valid"] = np.ones((h, w), bool)
+    with atomic_path(path) as tmp:
+        np.savez_compressed(tmp, **arrays)
+
+
+def read_scene_npz(path: Path, source_id: str = "") -> StereoSample:
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            a = {k: z[k] for k in z.files}
+    except (OSError, ValueError) as e:
+        raise SVSError(f"{path}: cannot read cached scene ({e}); delete it to re-render") from None
+    return StereoSample(left=a["left"], right=a["right"], disparity_px=a["disparity_px"],
+                        valid=a.get("valid"), noc_mask=a.get("noc_mask"), obj_map=a.get("obj_map"),
+                        camera=_camera_from_array(a["camera"]), source_id=source_id,
+                        meta={"dataset": "synth-cache", "path": str(path)})
+
+
+def _render_to_cache(args: tuple[str, int, tuple[int, int], str]) -> str:
+    mode, seed, size_wh, cache_dir = args
+    path = scene_cache_path(Path(cache_dir), mode, seed, size_wh)
+    if not path.is_file():
+        write_scene_npz(path, render_sample(mode, seed, size_wh))
+    return str(path)
+
+
+def render_cache(cache_dir: Path, mode: str, seeds: Sequence[int], size_wh: tuple[int, int],
+                 workers: int | None = None, progress: bool = True) -> list[Path]:
+    """Render the missing scenes of ``seeds`` into ``cache_dir`` (one npz each), in parallel.
+
+    workers: processes (default: the CPU count). Spawned, not forked, so the parent's torch
+    thread pool is not inherited half-initialised.
+    """
+    from tqdm import tqdm
+
+    todo = [s for s in seeds if not scene_cache_path(cache_dir, mode, s, size_wh).is_file()]
+    if todo:
+        workers = max(1, min(workers or os.cpu_count() or 1, len(todo)))
+        jobs = [(mode, s, tuple(size_wh), str(cache_dir)) for s in todo]
+        bar = tqdm(total=len(todo), desc=f"render {mode} {size_wh[0]}x{size_wh[1]}", unit="scene",
+                   disable=not progress)
+        if workers == 1:
+            for job in jobs:
+                _render_to_cache(job)
+                bar.update(1)
+        else:
+            with ProcessPoolExecutor(workers, mp_context=get_context("spawn")) as pool:
+                for _ in pool.map(_render_to_cache, jobs, chunksize=4):
+                    bar.update(1)
+        bar.close()
+    return [scene_cache_path(cache_dir, mode, s, size_wh) for s in seeds]
+
+
+class SynthSource:
+    """SVS-Synth scenes ``first_seed .. first_seed + num - 1`` as StereoSamples.
+
+    With ``cache_dir`` each scene is read from (or rendered once into) its npz; without it
+    every access renders (the CPU cost sits in the DataLoader workers).
+    """
+
+    def __init__(self, mode: str, num: int, size_wh: tuple[int, int], first_seed: int = 0,
+                 cache_dir: Path | None = None):
+        if mode not in ("driving", "flying"):
+            raise SVSError(f"SVS-Synth mode must be driving or flying, got {mode!r}")
+        if num < 1:
+            raise SVSError(f"SVS-Synth: need at least one scene, got {num}")
+        self.mode, self.num, self.size_wh, self.first_seed = mode, num, tuple(size_wh), first_seed
+        self.cache_dir = Path(cache_dir) if cache_dir is not None else None
+        self.ids = [f"synth-{mode}/{first_seed + i}" for i in range(num)]
+
+    def __len__(self) -> int:
+        return self.num
+
+    def __getitem__(self, index: int) -> StereoSample:
+        if not 0 <= index < self.num:
+            raise IndexError(index)
+        seed = self.first_seed + index
+        if self.cache_dir is None:
+            return render_sample(self.mode, seed, self.size_wh)
+        path = scene_cache_path(self.cache_dir, self.mode, seed, self.size_wh)
+        if not path.is_file():
+            write_scene_npz(path, render_sample(self.mode, seed, self.size_wh))
+        return read_scene_npz(path, self.ids[index])
+
+    def prerender(self, workers: int | None = None, progress: bool = True) -> None:
+        if self.cache_dir is not None:
+            render_cache(self.cache_dir, self.mode, range(self.first_seed, self.first_seed + self.num),
+                         self.size_wh, workers, progress)
+
+
+class SubsetSource:
+    """Some indices of a source (keeps ``.ids``)."""
+
+    def __init__(self, source, indices: Sequence[int]):
+        self.source, self.indices = source, list(indices)
+        self.ids = [source.ids[i] for i in self.indices]
+
+    def __len__(self) -> int:
+        return len(self.indices)
+
+    def __getitem__(self, index: int) -> StereoSample:
+        return self.source[self.indices[index]]
+
+
+# ----------------------------------------------------------------------------- disk readers
+
+
+def _kitti_raw_train_split(root: Path) -> Path | None:
+    for name in ("eigen_train_files.txt", "train_files.txt", "splits/eigen_train_files.txt"):
+        if (root / name).is_file():
+            return root / name
+    return None
+
+
+def open_kitti_raw_train(root: Path):
+    """KITTI raw training frames: the Eigen train list in ROOT when present, else every
+    frame under ROOT minus those of ROOT/eigen_test_files.txt (never train on test frames)."""
+    from svs_model.data.kitti_raw import KittiRawDataset, read_split
+
+    split = _kitti_raw_train_split(root)
+    ds = KittiRawDataset(root, split)
+    test_list = root / "eigen_test_files.txt"
+    if split is None and test_list.is_file():
+        test = {Path(a).with_suffix("").as_posix() for a, _ in read_split(test_list)}
+        keep = [i for i, (a, _) in enumerate(ds.pairs) if Path(a).with_suffix("").as_posix() not in test]
+        if not keep:
+            raise SVSError(f"{root}: every frame is in eigen_test_files.txt; add an "
+                           "eigen_train_files.txt with the training frames")
+        return SubsetSource(ds, keep)
+    return ds
+
+
+def open_source(data: str, root: str | os.PathLike | None, size_wh: tuple[int, int], num_scenes: int = 200):
+    """The training samples of ``--data`` (SVS-Synth renders at ``size_wh``; ROOT is then the
+    scene cache, optional)."""
+    if data in SYNTH_MODES:
+        check_train_seeds(0, num_scenes)
+        return SynthSource(SYNTH_MODES[data], num_scenes, size_wh, 0, Path(root) if root else None)
+    if root is None:
+        raise SVSError(f"--data {data} needs --root DIR (the dataset folder)")
+    root = Path(root)
+    if not root.is_dir():
+        raise SVSError(f"{root}: --root folder not found")
+    if data == "kitti-raw":
+        return open_kitti_raw_train(root)
+    if data == "kitti2015":
+        from svs_model.data.kitti_stereo import KittiStereoDataset
+
+        return KittiStereoDataset(root)
+    if data == "sceneflow":
+        from svs_model.data.sceneflow import SceneFlowDataset
+
+        return SceneFlowDataset(root)
+    raise SVSError(f"unknown --data {data!r}; choose one of synth-driving, synth-flying, kitti-raw, "
+                   "kitti2015, sceneflow")
+
+
+def open_val_source(data: str, train_source, root, size_wh: tuple[int, int], num: int):
+    """(train source, held-out source, truly held out?). At most a quarter of the training set
+    size is held out. SVS-Synth holds out other scenes (seeds from VAL_SEED_OFFSET); a disk
+    dataset its last samples (too small a set validates on its training samples)."""
+    held = min(num, len(train_source) // 4)
+    if data in SYNTH_MODES:
+        cache = Path(root) if root else None
+        return train_source, SynthSource(SYNTH_MODES[data], max(1, held), size_wh, VAL_SEED_OFFSET, cache), True
+    n = len(train_source)
+    if held < 1:
+        return train_source, train_source, False
+    return SubsetSource(train_source, range(n - held)), SubsetSource(train_source, range(n - held, n)), True
+
+
+# ----------------------------------------------------------------------------- tensors
+
+
+def image_tensor(img: np.ndarray) -> torch.Tensor:
+    """(H, W, 3) uint8 -> (3, H, W) float32 in [0, 1]."""
+    return torch.from_numpy(np.ascontiguousarray(img)).permute(2, 0, 1).float().div_(255.0)
+
+
+def disparity_tensors(sample: StereoSample) -> tuple[torch.Tensor, torch.Tensor]:
+    """(1, H, W) float32 disparity px (0 = none) and (1, H, W) bool valid."""
+    if sample.disparity_px is None:
+        raise SVSError(f"{sample.source_id or 'sample'}: no ground-truth disparity for SMN training")
+    disp = np.nan_to_num(sample.disparity_px.astype(np.float32), nan=0.0, posinf=0.0, neginf=0.0)
+    valid = np.isfinite(sample.disparity_px) if sample.valid is None else sample.valid.astype(bool)
+    return torch.from_numpy(disp)[None], torch.from_numpy(np.ascontiguousarray(valid))[None]
+
+
+def _vsn_base_scale(src_w: int, out_w: int) -> float:
+    """The paper's 1/1.9 (1242 -> ~654 for a 640 crop), for a source of any width."""
+    return PAPER_VSN_BASE_SCALE * (KITTI_SIZE_WH[0] / PAPER_VSN_WH[0]) * out_w / src_w
+
+
+def _e2e_base_scale(src_w: int, out_w: int) -> float:
+    """The paper's 1.0 for 1242 -> 1280-wide crops, for a source of any width."""
+    return (out_w / PAPER_E2E_WH[0]) * (KITTI_SIZE_WH[0] / src_w)
+
+
+class VSNTrainSet(Dataset):
+    """VSN stage: {"left", "right"} (3, h, w) float in [0, 1] at the VSN size (SPEC 2 augmentation)."""
+
+    def __init__(self, source, vsn_wh: tuple[int, int]):
+        self.source, self.vsn_wh = source, tuple(vsn_wh)
+
+    def __len__(self) -> int:
+        return len(self.source)
+
+    def __getitem__(self, key: Key) -> dict:
+        index, rng = key_rng(key)
+        s = self.source[index]
+        if s.right is None:
+            raise SVSError(f"{s.source_id or index}: VSN training needs a right view")
+        if rng is None:
+            s = resize_sample(s, *self.vsn_wh)
+        else:
+            s = vsn_augment(s, rng, out_wh=self.vsn_wh, base_scale=_vsn_base_scale(s.size_wh[0], self.vsn_wh[0]))
+        return {"left": image_tensor(s.left), "right": image_tensor(s.right)}
+
+
+class SMNTrainSet(Dataset):
+    """SMN stage: {"left", "right"} (3, H, W) in [0, 1], {"disparity"} (1, H, W) px,
+    {"valid"} (1, H, W) bool, at the SMN size.
+
+    fit: resize the frame so it just covers the crop first (KITTI, SVS-Synth: the SMN then
+    sees the field of view it sees at test time); False keeps the native scale and crops
+    (DispNet's Scene Flow crops).
+    """
+
+    def __init__(self, source, smn_wh: tuple[int, int], fit: bool = True):
+        self.source, self.smn_wh, self.fit = source, tuple(smn_wh), fit
+
+    def __len__(self) -> int:
+        return len(self.source)
+
+    def __getitem__(self, key: Key) -> dict:
+        index, rng = key_rng(key)
+        s = self.source[index]
+        if s.right is None:
+            raise SVSError(f"{s.source_id or index}: SMN training needs a right view")
+        w, h = s.size_wh
+        if rng is None:
+            s = resize_sample(s, *self.smn_wh)
+        else:
+            scale = max(self.smn_wh[0] / w, self.smn_wh[1] / h) if self.fit else 1.0
+            s = smn_augment(s, rng, out_wh=self.smn_wh, scale=scale)
+        disp, valid = disparity_tensors(s)
+        return {"left": image_tensor(s.left), "right": image_tensor(s.right), "disparity": disp, "valid": valid}
+
+
+class E2ETrainSet(Dataset):
+    """e2e stage (SPEC 4): the SMN-size crop and its 2x downscale for the VSN.
+
+    Returns left_smn (3, H, W), left_vsn / right_vsn (3, h, w) in [0, 1] (right_vsn is the
+    VSN loss target), disparity (1, H, W) px of the SMN input, valid (1, H, W) bool.
+    """
+
+    def __init__(self, source, vsn_wh: tuple[int, int], smn_wh: tuple[int, int]):
+        self.source, self.vsn_wh, self.smn_wh = source, tuple(vsn_wh), tuple(smn_wh)
+
+    def __len__(self) -> int:
+        return len(self.source)
+
+    def __getitem__(self, key: Key) -> dict:
+        index, rng = key_rng(key)
+        s = self.source[index]
+        if s.right is None:
+            raise SVSError(f"{s.source_id or index}: end-to-end training needs a right view")
+        if rng is None:
+            s = resize_sample(s, *self.smn_wh)
+        else:
+            s = e2e_augment(s, rng, out_wh=self.smn_wh, base_scale=_e2e_base_scale(s.size_wh[0], self.smn_wh[0]))
+        small = resize_sample(replace(s, disparity_px=None, valid=None, depth_m=None, noc_mask=None,
+                                      obj_map=None), *self.vsn_wh)
+        disp, valid = disparity_tensors(s)
+        return {"left_smn": image_tensor(s.left), "right_smn": image_tensor(s.right),
+                "left_vsn": image_tensor(small.left), "right_vsn": image_tensor(small.right),
+                "disparity": disp, "valid": valid}
+
+
+def stage_dataset(stage: str, source, vsn_wh: tuple[int, int], smn_wh: tuple[int, int], data: str) -> Dataset:
+    if stage == "vsn":
+        return VSNTrainSet(source, vsn_wh)
+    if stage == "smn":
+        return SMNTrainSet(source, smn_wh, fit=data != "sceneflow")
+    if stage == "e2e":
+        return E2ETrainSet(source, vsn_wh, smn_wh)
+    raise SVSError(f"unknown stage {stage!r}; choose vsn, smn or e2e")

@@ -1,0 +1,574 @@
+"""The generic training loop: optimiser, schedule, checkpoints, exact resume, NaN guard,
+DistributedDataParallel and progress.
+
+Exact resume rests on three rules:
+- the data order is a pure function of (seed, epoch): ``ResumableSampler`` shuffles with a
+  generator seeded from them (as ``DistributedSampler`` does) and skips the batches
+  already consumed in the current epoch;
+- each sample's augmentation draws from ``numpy.random.default_rng([seed, epoch, index])``
+  (the sampler hands ``(index, (seed, epoch))`` to the dataset), so worker processes and
+  their seeds do not matter;
+- the DataLoader gets its own generator, so building one mid-epoch does not consume the
+  global torch RNG, whose state (with numpy's, python's and CUDA's) is checkpointed.
+
+The training state lives in ``OUT/last/``: ``state.safetensors`` (model and optimiser
+tensors) + ``state.json`` (step, scheduler, scaler, RNG states as lists, data position,
+history). Never pickle. The folder is replaced atomically (written beside, then renamed).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import hashlib
+import json
+import math
+import os
+import random
+import shutil
+import tempfile
+import time
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.distributed as dist
+from safetensors.torch import load_file, save_file
+from torch import nn
+from torch.utils.data import DataLoader, Dataset, DistributedSampler
+
+from svs_model.errors import SVSError
+from svs_model.io_utils import atomic_path
+from svs_model.train.recipes import OptimizerRecipe
+
+LAST = "last"
+_LAST_OLD = ".last.old"
+STATE_TENSORS = "state.safetensors"
+STATE_JSON = "state.json"
+# Set to a folder to make every rank write ``rank{r}.json`` with a hash of its final
+# weights (the DDP test compares them).
+HASH_DIR_ENV = "SVS_WEIGHT_HASH_DIR"
+
+StepFn = Callable[[nn.Module, dict, int], tuple[torch.Tensor, dict]]
+SampleFn = Callable[[nn.Module, dict], dict]
+
+
+# ----------------------------------------------------------------------------- devices / DDP
+
+
+@dataclass(frozen=True)
+class DistInfo:
+    """Process placement. world_size 1 = a plain single-process run."""
+
+    rank: int = 0
+    world_size: int = 1
+    local_rank: int = 0
+    device: torch.device = field(default_factory=lambda: torch.device("cpu"))
+
+    @property
+    def is_main(self) -> bool:
+        return self.rank == 0
+
+    @property
+    def distributed(self) -> bool:
+        return self.world_size > 1
+
+
+def resolve_device(choice: str, local_rank: int = 0) -> torch.device:
+    """``auto`` -> CUDA when available, else CPU; ``cuda`` without CUDA -> SVSError."""
+    if choice not in ("auto", "cpu", "cuda"):
+        raise SVSError(f"unknown --device {choice!r}; choose auto, cpu or cuda")
+    if choice == "cpu" or (choice == "auto" and not torch.cuda.is_available()):
+        return torch.device("cpu")
+    if not torch.cuda.is_available():
+        raise SVSError("--device cuda: no CUDA device is available (use --device cpu or auto)")
+    return torch.device("cuda", local_rank % torch.cuda.device_count())
+
+
+def init_distributed(device_choice: str = "auto") -> DistInfo:
+    """Join the process group torchrun set up (gloo on CPU, nccl on GPU), if any."""
+    world_size = int(os.environ.get("WORLD_SIZE", "1"))
+    rank = int(os.environ.get("RANK", "0"))
+    local_rank = int(os.environ.get("LOCAL_RANK", "0"))
+    device = resolve_device(device_choice, local_rank)
+    if world_size > 1 and not dist.is_initialized():
+        if device.type == "cuda":
+            torch.cuda.set_device(device)
+        dist.init_process_group(backend="nccl" if device.type == "cuda" else "gloo")
+    return DistInfo(rank=rank, world_size=world_size, local_rank=local_rank, device=device)
+
+
+# ----------------------------------------------------------------------------- data order
+
+
+class ResumableSampler(DistributedSampler):
+    """``DistributedSampler`` that can start mid-epoch and tags indices with (seed, epoch).
+
+    Yields ``(index, (seed, epoch))``; the dataset seeds the sample's augmentation from it.
+    """
+
+    def __init__(self, dataset: Dataset, num_replicas: int, rank: int, seed: int, shuffle: bool = True):
+        super().__init__(dataset, num_replicas=num_replicas, rank=rank, shuffle=shuffle, seed=seed,
+                         drop_last=True)
+        self.skip = 0
+
+    def set_position(self, epoch: int, skip_samples: int) -> None:
+        self.set_epoch(epoch)
+        self.skip = skip_samples
+
+    def __iter__(self) -> Iterator[tuple[int, tuple[int, int]]]:
+        indices = list(super().__iter__())[self.skip:]
+        return iter([(int(i), (self.seed, self.epoch)) for i in indices])
+
+    def __len__(self) -> int:
+        return self.num_samples - self.skip
+
+
+def _seed_everything(seed: int) -> None:
+    random.seed(seed)
+    np.random.seed(seed % 2**32)
+    torch.manual_seed(seed)
+
+
+def rng_state() -> dict:
+    """Global RNG states as JSON-friendly lists."""
+    np_state = np.random.get_state()
+    py_state = random.getstate()
+    state = {
+        "torch": torch.get_rng_state().tolist(),
+        "numpy": [np_state[0], np_state[1].tolist(), int(np_state[2]), int(np_state[3]), float(np_state[4])],
+        "python": [py_state[0], list(py_state[1]), py_state[2]],
+    }
+    if torch.cuda.is_available():
+        state["cuda"] = [s.tolist() for s in torch.cuda.get_rng_state_all()]
+    return state
+
+
+def set_rng_state(state: dict) -> None:
+    torch.set_rng_state(torch.tensor(state["torch"], dtype=torch.uint8))
+    n = state["numpy"]
+    np.random.set_state((n[0], np.asarray(n[1], dtype=np.uint32), n[2], n[3], n[4]))
+    p = state["python"]
+    random.setstate((p[0], tuple(p[1]), p[2]))
+    if "cuda" in state and torch.cuda.is_available():
+        torch.cuda.set_rng_state_all([torch.tensor(s, dtype=torch.uint8) for s in state["cuda"]])
+
+
+# ----------------------------------------------------------------------------- optimiser
+
+
+def build_optimizer(params: list[nn.Parameter], recipe: OptimizerRecipe) -> torch.optim.Optimizer:
+    if recipe.name == "sgd":
+        return torch.optim.SGD(params, lr=recipe.lr, momentum=recipe.momentum, weight_decay=recipe.weight_decay)
+    if recipe.name == "adam":
+        return torch.optim.Adam(params, lr=recipe.lr, betas=tuple(recipe.betas), weight_decay=recipe.weight_decay)
+    raise SVSError(f"unknown optimiser {recipe.name!r}; choose sgd or adam")
+
+
+def lr_factor(step: int, recipe: OptimizerRecipe) -> float:
+    """Learning-rate multiplier after ``step`` optimiser steps: warm-up, then x gamma per milestone."""
+    warm = min(1.0, (step + 1) / recipe.warmup_steps) if recipe.warmup_steps > 0 else 1.0
+    passed = sum(1 for m in recipe.milestones if step >= m)
+    return warm * recipe.gamma ** passed
+
+
+def build_scheduler(optimizer: torch.optim.Optimizer, recipe: OptimizerRecipe) -> torch.optim.lr_scheduler.LambdaLR:
+    return torch.optim.lr_scheduler.LambdaLR(optimizer, lambda s: lr_factor(s, recipe))
+
+
+# ----------------------------------------------------------------------------- state files
+
+
+def _optimizer_to_flat(optimizer: torch.optim.Optimizer) -> tuple[dict[str, torch.Tensor], dict]:
+    sd = optimizer.state_dict()
+    tensors: dict[str, torch.Tensor] = {}
+    scalars: dict[str, dict] = {}
+    for idx, st in sd["state"].items():
+        for key, value in st.items():
+            if torch.is_tensor(value):
+                tensors[f"optim.{idx}.{key}"] = value.detach().cpu().contiguous().clone()
+            else:
+                scalars.setdefault(str(idx), {})[key] = value
+    return tensors, {"param_groups": sd["param_groups"], "scalars": scalars}
+
+
+def _optimizer_from_flat(tensors: dict[str, torch.Tensor], meta: dict) -> dict:
+    state: dict[int, dict] = {}
+    for name, value in tensors.items():
+        if name.startswith("optim."):
+            _, idx, key = name.split(".", 2)
+            state.setdefault(int(idx), {})[key] = value
+    for idx, st in meta["scalars"].items():
+        state.setdefault(int(idx), {}).update(st)
+    return {"state": state, "param_groups": meta["param_groups"]}
+
+
+def _json_default(o):
+    if isinstance(o, (tuple, set)):
+        return list(o)
+    if isinstance(o, (np.integer, np.floating)):
+        return o.item()
+    if torch.is_tensor(o):
+        return o.tolist()
+    return None  # functions (LambdaLR's lr_lambdas) are rebuilt from the recipe
+
+
+def write_training_state(out_dir: Path, tensors: dict[str, torch.Tensor], meta: dict) -> Path:
+    """Replace ``out_dir/last`` with a new state folder, atomically (write beside, rename)."""
+    tmp = Path(tempfile.mkdtemp(prefix=".last.tmp.", dir=out_dir))
+    try:
+        save_file(tensors, str(tmp / STATE_TENSORS))
+        (tmp / STATE_JSON).write_text(json.dumps(meta, default=_json_default))
+        last, old = out_dir / LAST, out_dir / _LAST_OLD
+        if old.exists():
+            shutil.rmtree(old)
+        if last.exists():
+            os.replace(last, old)
+        os.replace(tmp, last)
+        shutil.rmtree(old, ignore_errors=True)
+    finally:
+        if tmp.exists():
+            shutil.rmtree(tmp, ignore_errors=True)
+    return out_dir / LAST
+
+
+def find_training_state(out_dir: Path) -> Path | None:
+    """``out_dir/last``, or the previous state when a crash fell between the two renames."""
+    for name in (LAST, _LAST_OLD):
+        d = out_dir / name
+        if (d / STATE_TENSORS).is_file() and (d / STATE_JSON).is_file():
+            return d
+    return None
+
+
+def read_training_state(state_dir: Path) -> tuple[dict[str, torch.Tensor], dict]:
+    try:
+        tensors = load_file(str(state_dir / STATE_TENSORS))
+        meta = json.loads((state_dir / STATE_JSON).read_text())
+    except (OSError, ValueError) as e:
+        raise SVSError(f"{state_dir}: cannot read training state ({e})") from None
+    return tensors, meta
+
+
+def weights_hash(model: nn.Module) -> str:
+    """sha256 over the state dict's names and float64 values (identical replicas -> same hash)."""
+    h = hashlib.sha256()
+    for name, t in sorted(model.state_dict().items()):
+        h.update(name.encode())
+        h.update(t.detach().to("cpu", torch.float64).contiguous().numpy().tobytes())
+    return h.hexdigest()
+
+
+def ensure_writable_dir(path: Path) -> Path:
+    """Create ``path`` (and parents) or raise an SVSError that names it."""
+    path = Path(path)
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise SVSError(f"{path}: cannot create output folder ({e.strerror})") from None
+    if not os.access(path, os.W_OK | os.X_OK):
+        raise SVSError(f"{path}: output folder is not writable")
+    return path
+
+
+# ----------------------------------------------------------------------------- rerun
+
+
+class RerunLog:
+    """Training curves and sample images into a .rrd file (rank 0 only; no-op without a path).
+
+    Writes to a temp file beside the target and renames it at ``close`` (atomic output).
+    """
+
+    def __init__(self, path: Path | None, app_id: str = "svs_train"):
+        self.path = Path(path) if path else None
+        self.rec = None
+        if self.path is None:
+            return
+        import rerun as rr
+
+        self._rr = rr
+        ensure_writable_dir(self.path.parent)
+        self._tmp = self.path.with_name(f".{self.path.stem}.tmp.rrd")
+        self.rec = rr.RecordingStream(app_id)
+        self.rec.save(str(self._tmp))
+
+    def scalars(self, step: int, values: dict[str, float]) -> None:
+        if self.rec is None:
+            return
+        self.rec.set_time("step", sequence=step)
+        for k, v in values.items():
+            self.rec.log(f"train/{k}", self._rr.Scalars(float(v)))
+
+    def images(self, step: int, images: dict[str, np.ndarray]) -> None:
+        if self.rec is None:
+            return
+        self.rec.set_time("step", sequence=step)
+        for k, img in images.items():
+            self.rec.log(f"samples/{k}", self._rr.Image(img))
+
+    def close(self) -> None:
+        if self.rec is None:
+            return
+        self.rec.flush()
+        self.rec.disconnect()
+        os.replace(self._tmp, self.path)
+        self.rec = None
+
+
+# ----------------------------------------------------------------------------- the loop
+
+
+@dataclass
+class LoopOptions:
+    """What the loop needs besides the model, the data and the step function.
+
+    out_dir: OUT; the training state goes to OUT/last, the curves to OUT/history.json.
+    steps: total optimiser steps (a resumed run counts the steps already done).
+    batch_size: per process.
+    """
+
+    out_dir: Path
+    steps: int
+    batch_size: int
+    optimizer: OptimizerRecipe
+    seed: int = 0
+    resume: bool = False
+    ckpt_every: int = 200
+    log_every: int = 10
+    sample_every: int = 0
+    grad_clip: float = 0.0
+    num_workers: int = 0
+    amp: bool = False
+    rerun_path: Path | None = None
+    desc: str = "train"
+    progress: bool = True
+
+
+@dataclass
+class LoopResult:
+    step: int
+    wall_s: float
+    last_loss: float
+    history: list[dict]
+    dist: DistInfo
+
+
+def _to_device(batch: dict, device: torch.device) -> dict:
+    return {k: (v.to(device, non_blocking=True) if torch.is_tensor(v) else v) for k, v in batch.items()}
+
+
+def _all_reduce_mean(value: torch.Tensor, info: DistInfo) -> torch.Tensor:
+    if info.distributed:
+        value = value.clone()
+        dist.all_reduce(value)
+        value /= info.world_size
+    return value
+
+
+class _Trainer:
+    """State shared by the loop's pieces (one instance per run)."""
+
+    def __init__(self, state_module: nn.Module, trainable: nn.Module, dataset: Dataset, step_fn: StepFn,
+                 opts: LoopOptions, info: DistInfo, sample_fn: SampleFn | None):
+        self.state_module, self.dataset, self.step_fn, self.opts, self.info = state_module, dataset, step_fn, opts, info
+        self.sample_fn = sample_fn
+        state_module.to(info.device)
+        self.net: nn.Module = trainable
+        if info.distributed:
+            ids = [info.device.index] if info.device.type == "cuda" else None
+            self.net = nn.parallel.DistributedDataParallel(trainable, device_ids=ids)
+        params = [p for p in trainable.parameters() if p.requires_grad]
+        self.optimizer = build_optimizer(params, opts.optimizer)
+        self.scheduler = build_scheduler(self.optimizer, opts.optimizer)
+        self.use_amp = opts.amp and info.device.type == "cuda"
+        self.scaler = torch.amp.GradScaler("cuda", enabled=self.use_amp)
+        self.sampler = ResumableSampler(dataset, info.world_size, info.rank, seed=opts.seed)
+        self.batches_per_epoch = self.sampler.num_samples // opts.batch_size
+        if self.batches_per_epoch < 1:
+            raise SVSError(f"training set has {len(dataset)} samples, fewer than one batch of "
+                           f"{opts.batch_size} x {info.world_size} process(es)")
+        self.step = 0
+        self.history: list[dict] = []
+        self.last_ckpt_step: int | None = None
+
+    # -- state ---------------------------------------------------------------------------------
+
+    def save(self) -> None:
+        if not self.info.is_main:
+            return
+        tensors = {f"model.{k}": v.detach().cpu().contiguous().clone()
+                   for k, v in self.state_module.state_dict().items()}
+        opt_tensors, opt_meta = _optimizer_to_flat(self.optimizer)
+        tensors.update(opt_tensors)
+        meta = {
+            "step": self.step, "seed": self.opts.seed, "batch_size": self.opts.batch_size,
+            "world_size": self.info.world_size, "steps": self.opts.steps,
+            "optimizer": opt_meta, "scheduler": self.scheduler.state_dict(),
+            "scaler": self.scaler.state_dict(), "rng": rng_state(),
+            "data": {"epoch": self.step // self.batches_per_epoch,
+                     "batch_in_epoch": self.step % self.batches_per_epoch},
+            "history": self.history,
+        }
+        write_training_state(self.opts.out_dir, tensors, meta)
+        self.write_history()
+        self.last_ckpt_step = self.step
+
+    def write_history(self) -> None:
+        if self.info.is_main:
+            with atomic_path(self.opts.out_dir / "history.json") as tmp:
+                tmp.write_text(json.dumps(self.history, indent=0))
+
+    def restore(self) -> None:
+        state_dir = find_training_state(self.opts.out_dir)
+        if state_dir is None:
+            raise SVSError(f"--resume: no training state in {self.opts.out_dir / LAST} "
+                           "(run without --resume to start)")
+        tensors, meta = read_training_state(state_dir)
+        for key, want in (("batch_size", self.opts.batch_size), ("world_size", self.info.world_size),
+                          ("seed", self.opts.seed)):
+            if meta.get(key) != want:
+                raise SVSError(f"--resume: {state_dir} was written with {key} {meta.get(key)}, "
+                               f"this run has {want}; resume with the same settings")
+        model_sd = {k[len("model."):]: v for k, v in tensors.items() if k.startswith("model.")}
+        try:
+            self.state_module.load_state_dict(model_sd, strict=True)
+            self.optimizer.load_state_dict(_optimizer_from_flat(tensors, meta["optimizer"]))
+        except (RuntimeError, ValueError, KeyError) as e:
+            first = str(e).strip().splitlines()[0]
+            raise SVSError(f"--resume: {state_dir} does not match this model ({first})") from None
+        self.scheduler.load_state_dict(meta["scheduler"])
+        self.scaler.load_state_dict(meta["scaler"])
+        set_rng_state(meta["rng"])
+        self.step = int(meta["step"])
+        self.history = list(meta.get("history", []))
+        self.last_ckpt_step = self.step
+
+    # -- data ----------------------------------------------------------------------------------
+
+    def batches(self) -> Iterator[dict]:
+        """Endless batches from the current step's epoch and position."""
+        epoch, batch_in_epoch = divmod(self.step, self.batches_per_epoch)
+        while True:
+            self.sampler.set_position(epoch, batch_in_epoch * self.opts.batch_size)
+            gen = torch.Generator().manual_seed(self.opts.seed * 1_000_003 + epoch)
+            loader = DataLoader(self.dataset, batch_size=self.opts.batch_size, sampler=self.sampler,
+                                num_workers=self.opts.num_workers, drop_last=True, generator=gen,
+                                pin_memory=self.info.device.type == "cuda")
+            yield from loader
+            epoch, batch_in_epoch = epoch + 1, 0
+
+    # -- one step ------------------------------------------------------------------------------
+
+    def train_step(self, batch: dict) -> tuple[float, dict]:
+        self.net.train()
+        batch = _to_device(batch, self.info.device)
+        with torch.autocast("cuda", dtype=torch.float16, enabled=self.use_amp):
+            loss, extras = self.step_fn(self.net, batch, self.step)
+        loss_value = _all_reduce_mean(loss.detach().float(), self.info).item()
+        if not math.isfinite(loss_value):
+            where = (f"the last good checkpoint is {self.opts.out_dir / LAST} (step {self.last_ckpt_step})"
+                     if self.last_ckpt_step is not None else "no checkpoint was written yet")
+            raise SVSError(f"{self.opts.desc}: loss is {loss_value} at step {self.step + 1}; "
+                           f"training stopped, {where}")
+        self.optimizer.zero_grad(set_to_none=True)
+        self.scaler.scale(loss).backward()
+        if self.opts.grad_clip > 0:
+            self.scaler.unscale_(self.optimizer)
+            torch.nn.utils.clip_grad_norm_(self.optimizer.param_groups[0]["params"], self.opts.grad_clip)
+        self.scaler.step(self.optimizer)
+        self.scaler.update()
+        self.scheduler.step()
+        self.step += 1
+        return loss_value, {k: float(v) for k, v in extras.items()}
+
+
+def train_loop(
+    state_module: nn.Module,
+    trainable: nn.Module,
+    dataset: Dataset,
+    step_fn: StepFn,
+    opts: LoopOptions,
+    info: DistInfo | None = None,
+    sample_fn: SampleFn | None = None,
+) -> LoopResult:
+    """Train ``trainable`` (a part of ``state_module``, or all of it) for ``opts.steps`` steps.
+
+    ``step_fn(net, batch, step) -> (loss, extras)``: ``net`` is ``trainable`` (wrapped in DDP
+    when distributed), ``batch`` the collated dict on the device, ``step`` the number of
+    steps done so far. ``state_module``'s weights are what the checkpoints hold. A
+    non-finite loss raises SVSError before the update; the last checkpoint stays.
+    """
+    info = info or init_distributed("cpu")
+    ensure_writable_dir(opts.out_dir)
+    if info.device.type == "cpu":
+        # Denormal floats appear in the VSN's backward within a few steps and make CPU
+        # kernels ~5x slower; flushing them to zero costs nothing measurable in accuracy.
+        torch.set_flush_denormal(True)
+    trainer = _Trainer(state_module, trainable, dataset, step_fn, opts, info, sample_fn)
+    if opts.resume:
+        trainer.restore()
+    else:
+        _seed_everything(opts.seed)
+    rerun = RerunLog(opts.rerun_path if info.is_main else None)
+    from tqdm import tqdm
+
+    bar = tqdm(total=opts.steps, initial=trainer.step, desc=opts.desc, unit="step", dynamic_ncols=True,
+               disable=not (opts.progress and info.is_main))
+    t0 = time.perf_counter()
+    last_loss = float("nan")
+    window_t, window_n = time.perf_counter(), 0
+    try:
+        batches = trainer.batches()
+        while trainer.step < opts.steps:
+            batch = next(batches)
+            last_loss, extras = trainer.train_step(batch)
+            window_n += 1
+            bar.update(1)
+            if trainer.step % opts.log_every == 0 or trainer.step == opts.steps:
+                now = time.perf_counter()
+                rate = window_n * opts.batch_size * info.world_size / max(now - window_t, 1e-9)
+                window_t, window_n = now, 0
+                entry = {"step": trainer.step, "loss": last_loss, "lr": trainer.scheduler.get_last_lr()[0],
+                         "samples_per_s": rate, **extras}
+                trainer.history.append(entry)
+                trainer.write_history()
+                bar.set_postfix(loss=f"{last_loss:.4f}", samples_s=f"{rate:.1f}")
+                rerun.scalars(trainer.step, {k: v for k, v in entry.items() if k != "step"})
+            if sample_fn is not None and opts.sample_every and trainer.step % opts.sample_every == 0 and info.is_main:
+                with torch.no_grad():
+                    trainer.net.eval()
+                    rerun.images(trainer.step, sample_fn(trainer.net, _to_device(batch, info.device)))
+            if trainer.step % opts.ckpt_every == 0 or trainer.step == opts.steps:
+                trainer.save()
+    finally:
+        bar.close()
+        rerun.close()
+    if trainer.last_ckpt_step != trainer.step:
+        trainer.save()
+    if os.environ.get(HASH_DIR_ENV):
+        hash_dir = ensure_writable_dir(Path(os.environ[HASH_DIR_ENV]))
+        with atomic_path(hash_dir / f"rank{info.rank}.json") as tmp:
+            tmp.write_text(json.dumps({"rank": info.rank, "step": trainer.step,
+                                       "sha256": weights_hash(state_module)}))
+    if info.distributed:
+        dist.barrier()
+    return LoopResult(step=trainer.step, wall_s=time.perf_counter() - t0, last_loss=last_loss,
+                      history=trainer.history, dist=info)
+
+
+def unwrap(net: nn.Module) -> nn.Module:
+    """The module inside a DDP wrapper (or the module itself)."""
+    return net.module if isinstance(net, nn.parallel.DistributedDataParallel) else net
+
+
+@contextlib.contextmanager
+def eval_mode(net: nn.Module) -> Iterator[nn.Module]:
+    was = net.training
+    net.eval()
+    try:
+        with torch.no_grad():
+            yield net
+    finally:
+        net.train(was)

@@ -1,0 +1,168 @@
+"""Training hyper-parameters as frozen dataclasses, with two named recipes.
+
+``paper``: the authors' numbers (SPEC sections 2-4) where published; the rest is marked.
+``tiny``: what trains the ``tiny`` model preset on 2 CPU cores in about 40 minutes, all
+four stages, on pre-rendered SVS-Synth scenes. It uses Adam everywhere: a few thousand
+steps of SGD at the paper's learning rates barely move narrow, randomly initialised
+networks (no ImageNet VGG here), while Adam's per-parameter step size converges in that
+budget without per-layer tuning.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field, replace
+
+from svs_model.errors import SVSError
+
+STAGES = ("vsn", "smn", "e2e")
+DATA_CHOICES = ("synth-driving", "synth-flying", "kitti-raw", "kitti2015", "sceneflow")
+
+
+@dataclass(frozen=True)
+class OptimizerRecipe:
+    """Optimiser + step schedule. The learning rate is ``lr * gamma ** k`` where k counts
+    the milestones already passed, after a linear warm-up over ``warmup_steps``."""
+
+    name: str = "adam"  # "sgd" | "adam"
+    lr: float = 1e-4
+    momentum: float = 0.9
+    weight_decay: float = 0.0
+    betas: tuple[float, float] = (0.9, 0.999)
+    milestones: tuple[int, ...] = ()
+    gamma: float = 0.5
+    warmup_steps: int = 0
+
+
+@dataclass(frozen=True)
+class StageRecipe:
+    """One training stage.
+
+    name: the output sub-folder (``tiny-vsn``) and checkpoint name.
+    stage: ``vsn`` | ``smn`` | ``e2e``.
+    data: default ``--data`` choice; num_scenes / val_scenes: SVS-Synth scenes in the
+        training / held-out set (ignored for disk datasets).
+    vsn_from / smn_from: names of earlier stages of the same recipe whose checkpoints
+        initialise this one (``--vsn-from`` / ``--smn-from`` override them).
+    loss_schedule: pyramid weights, ``e2e`` (0.1 .. 0.1, 0.2) or ``dispnet`` (coarse to fine).
+    curriculum_steps: steps over which ``dispnet`` moves the weight to the finest level
+        (0 = ``steps``).
+    vsn_loss_weight: weight of the view-synthesis loss in the e2e stage (paper: 0.01).
+    grad_clip: max global gradient norm, or 0 for none.
+    """
+
+    name: str
+    stage: str
+    data: str
+    steps: int
+    batch_size: int
+    optimizer: OptimizerRecipe = field(default_factory=OptimizerRecipe)
+    num_scenes: int = 200
+    val_scenes: int = 8
+    vsn_from: str | None = None
+    smn_from: str | None = None
+    loss_schedule: str = "e2e"
+    curriculum_steps: int = 0
+    vsn_loss_weight: float = 0.01
+    grad_clip: float = 0.0
+    num_workers: int = 0
+    log_every: int = 10
+    ckpt_every: int = 200
+    sample_every: int = 200
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+@dataclass(frozen=True)
+class Recipe:
+    """A preset's stages in the order ``svs train recipe`` runs them."""
+
+    preset: str
+    stages: tuple[StageRecipe, ...]
+    # SVS-Synth render size of the on-disk scene cache; None = the SMN input size.
+    cache_size_wh: tuple[int, int] | None = None
+
+    def stage(self, stage: str, data: str | None = None) -> StageRecipe:
+        """The stage named ``stage``, else the stage of kind ``stage`` that trains on
+        ``data`` (tiny smn on synth-driving -> tiny-smn), else the first of that kind."""
+        for s in self.stages:
+            if s.name == stage:
+                return s
+        kind = [s for s in self.stages if s.stage == stage]
+        if not kind:
+            raise SVSError(f"recipe {self.preset!r} has no stage {stage!r}")
+        return next((s for s in kind if s.data == data), kind[0])
+
+
+_PAPER_SGD_WD = 5e-4
+
+RECIPES: dict[str, Recipe] = {
+    "paper": Recipe(
+        preset="paper",
+        stages=(
+            # SPEC 2: batch 2, SGD lr 2e-4 momentum 0.9 wd 5e-4, x0.5 at 80k, 200k iterations.
+            StageRecipe(name="paper-vsn", stage="vsn", data="kitti-raw", steps=200_000, batch_size=2,
+                        optimizer=OptimizerRecipe(name="sgd", lr=2e-4, momentum=0.9,
+                                                  weight_decay=_PAPER_SGD_WD, milestones=(80_000,)),
+                        num_workers=2, log_every=50, ckpt_every=5000, sample_every=2000),
+            # SPEC 3 (DispNet): Adam (0.9, 0.999) lr 1e-4, halved every 200k from 400k.
+            # Iterations and batch are DispNet's (1.4M is not in SPEC; batch 4 as in DispNet).
+            StageRecipe(name="paper-smn", stage="smn", data="sceneflow", steps=1_400_000, batch_size=4,
+                        optimizer=OptimizerRecipe(name="adam", lr=1e-4, betas=(0.9, 0.999),
+                                                  milestones=(400_000, 600_000, 800_000, 1_000_000, 1_200_000)),
+                        loss_schedule="dispnet", num_workers=2, log_every=50, ckpt_every=5000,
+                        sample_every=2000),
+            # SPEC 4: SGD lr 5e-5 momentum 0.9 wd 5e-4; iterations are not published.
+            StageRecipe(name="paper-e2e", stage="e2e", data="kitti-raw", steps=50_000, batch_size=2,
+                        optimizer=OptimizerRecipe(name="sgd", lr=5e-5, momentum=0.9, weight_decay=_PAPER_SGD_WD),
+                        vsn_from="paper-vsn", smn_from="paper-smn", num_workers=2, log_every=50,
+                        ckpt_every=5000, sample_every=2000),
+        ),
+    ),
+    # Step counts from a timing probe on 2 cores (20 steps per stage, see the report):
+    # VSN 0.52 s/step at batch 8, SMN 0.48 s/step at batch 4, e2e 0.43 s/step at batch 2,
+    # SVS-Synth ~0.5 s per 640x192 scene -> ~4.5 min of rendering + ~29 min of training.
+    "tiny": Recipe(
+        preset="tiny",
+        stages=(
+            StageRecipe(name="tiny-vsn", stage="vsn", data="synth-driving", steps=1200, batch_size=8,
+                        optimizer=OptimizerRecipe(name="adam", lr=1e-3, milestones=(800,), warmup_steps=50),
+                        num_scenes=600, grad_clip=10.0),
+            # The e2e pyramid weights from step 0: DispNet's curriculum would leave the
+            # full-resolution level (the output) untrained for most of a 1000-step run.
+            StageRecipe(name="tiny-smn-flying", stage="smn", data="synth-flying", steps=1000, batch_size=4,
+                        optimizer=OptimizerRecipe(name="adam", lr=1e-3, milestones=(700,), warmup_steps=50),
+                        num_scenes=400, grad_clip=10.0),
+            StageRecipe(name="tiny-smn", stage="smn", data="synth-driving", steps=600, batch_size=4,
+                        optimizer=OptimizerRecipe(name="adam", lr=5e-4, milestones=(400,)),
+                        num_scenes=600, smn_from="tiny-smn-flying", grad_clip=10.0),
+            StageRecipe(name="tiny-e2e", stage="e2e", data="synth-driving", steps=750, batch_size=2,
+                        optimizer=OptimizerRecipe(name="adam", lr=1e-4, milestones=(500,)),
+                        num_scenes=600, vsn_from="tiny-vsn", smn_from="tiny-smn", grad_clip=10.0),
+        ),
+    ),
+}
+
+
+def get_recipe(preset: str) -> Recipe:
+    if preset not in RECIPES:
+        raise SVSError(f"unknown preset {preset!r}; choose one of {', '.join(RECIPES)}")
+    return RECIPES[preset]
+
+
+def override(stage: StageRecipe, steps: int | None = None, batch_size: int | None = None,
+             lr: float | None = None, data: str | None = None) -> StageRecipe:
+    """The stage with the CLI's overrides applied (None keeps the recipe's value)."""
+    if steps is not None and steps < 1:
+        raise SVSError(f"--steps must be >= 1, got {steps}")
+    if batch_size is not None and batch_size < 1:
+        raise SVSError(f"--batch-size must be >= 1, got {batch_size}")
+    if lr is not None and not lr > 0:
+        raise SVSError(f"--lr must be > 0, got {lr}")
+    if data is not None and data not in DATA_CHOICES:
+        raise SVSError(f"unknown --data {data!r}; choose one of {', '.join(DATA_CHOICES)}")
+    # Milestones, warm-up and the DispNet curriculum stay in absolute steps, so a run cut
+    # short with --steps k and resumed with --steps 2k replays a 2k-step run exactly.
+    return replace(stage, optimizer=stage.optimizer if lr is None else replace(stage.optimizer, lr=lr),
+                   steps=steps or stage.steps, batch_size=batch_size or stage.batch_size,
+                   data=data or stage.data, curriculum_steps=stage.curriculum_steps or stage.steps)
