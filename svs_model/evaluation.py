@@ -17,7 +17,9 @@ import numpy as np
 
 from svs_model.camera import Camera
 from svs_model.data.sample import StereoSample
+from svs_model.data.synth import TEST_SEED_OFFSET as TEST_SEED_BASE
 from svs_model.errors import SVSError
+from svs_model.evaluate_depth import CAPS
 
 METHODS = ("svs", "prob_disp", "stereo_gt_right", "bm", "sgbm")
 NETWORK_METHODS = ("svs", "prob_disp", "stereo_gt_right")
@@ -28,11 +30,7 @@ DATASETS = ("synth", "kitti-eigen", "kitti2015", "sceneflow", "middlebury")
 DEPTH_DATASETS = ("synth", "kitti-eigen", "kitti2015")
 DEPTH_KEYS = ("abs_rel", "sq_rel", "rmse", "rmse_log", "a1", "a2", "a3")
 STEREO_KEYS = ("d1_bg", "d1_fg", "d1_all", "epe")
-# cap (m) -> (min_depth_m, max_depth_m) of the protocol.
-CAPS: dict[int, tuple[float, float]] = {80: (1e-3, 80.0), 50: (1.0, 50.0)}
 CROPS = ("garg", "eigen", "none")
-# Seeds at or above this are reserved for SVS-Synth test scenes; training uses lower ones.
-TEST_SEED_BASE = 10_000_000
 DEFAULT_SIZE_WH = (1242, 375)
 
 

@@ -38,6 +38,10 @@ from svs_model.data.synth_world import World, driving_world, flying_world
 from svs_model.errors import SVSError
 
 MODES = ("driving", "flying")
+# Seed ranges: training scenes use seeds below VAL_SEED_OFFSET, the held-out scenes of a
+# training run start there, and evaluation's test scenes start at TEST_SEED_OFFSET.
+VAL_SEED_OFFSET = 9_000_000
+TEST_SEED_OFFSET = 10_000_000
 OCCLUSION_REL_TOL = 1e-3  # a hit this much nearer than the point itself hides it
 
 

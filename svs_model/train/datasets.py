@@ -37,13 +37,10 @@ from svs_model.data.augment import (
     vsn_augment,
 )
 from svs_model.data.sample import StereoSample
+from svs_model.data.synth import TEST_SEED_OFFSET, VAL_SEED_OFFSET  # noqa: F401  (re-exported)
 from svs_model.errors import SVSError
 from svs_model.io_utils import atomic_path
 
-# Evaluation renders its SVS-Synth test scenes from this seed upwards; training never does.
-TEST_SEED_OFFSET = 10_000_000
-# Held-out scenes used for the metrics written into a training checkpoint.
-VAL_SEED_OFFSET = 9_000_000
 SYNTH_MODES = {"synth-driving": "driving", "synth-flying": "flying"}
 SPARSE_DATA = ("kitti-raw", "kitti2015")
 CACHE_VERSION = 1
