@@ -19,6 +19,7 @@ import torch
 
 from svs_model.config import SVSConfig
 from svs_model.errors import SVSError
+from svs_model.io_utils import apply_default_mode
 from svs_model.networks.svsnet import STAGE_PARTS, SVSNet
 
 WEIGHTS_FILE = "model.safetensors"
@@ -88,6 +89,7 @@ def save_checkpoint(folder: str | os.PathLike, model: SVSNet, stage: str, meta: 
         save_file(part_state_dict(model, parts), str(tmp / WEIGHTS_FILE),
                   metadata={"preset": model.cfg.preset, "stage": stage})
         (tmp / CONFIG_FILE).write_text(text + "\n")
+        apply_default_mode(tmp)
         old = None
         if folder.exists():
             old = folder.with_name(f".{folder.name}.old.{os.getpid()}")

@@ -34,16 +34,24 @@ def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
     fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=f".tmp{path.suffix}", dir=path.parent)
     os.close(fd)
     tmp_path = Path(tmp)
-    # mkstemp makes the file 0600; outputs should get the usual umask-based mode.
-    umask = os.umask(0)
-    os.umask(umask)
-    os.chmod(tmp_path, 0o666 & ~umask)
+    apply_default_mode(tmp_path)
     try:
         yield tmp_path
         os.replace(tmp_path, path)
     finally:
         if tmp_path.exists():
             tmp_path.unlink()
+
+
+def apply_default_mode(path: str | os.PathLike) -> None:
+    """Give ``path`` (and, for a folder, everything in it) the umask-based mode a plain
+    open()/mkdir() would: mkstemp/mkdtemp and some writers create 0600/0700 entries."""
+    umask = os.umask(0)
+    os.umask(umask)
+    path = Path(path)
+    entries = [path, *path.rglob("*")] if path.is_dir() else [path]
+    for p in entries:
+        os.chmod(p, (0o777 if p.is_dir() else 0o666) & ~umask)
 
 
 def require_file(path: str | os.PathLike, what: str = "file") -> Path:

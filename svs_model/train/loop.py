@@ -39,7 +39,7 @@ from torch import nn
 from torch.utils.data import DataLoader, Dataset, DistributedSampler
 
 from svs_model.errors import SVSError
-from svs_model.io_utils import atomic_path
+from svs_model.io_utils import apply_default_mode, atomic_path
 from svs_model.train.recipes import OptimizerRecipe
 
 LAST = "last"
@@ -220,6 +220,7 @@ def write_training_state(out_dir: Path, tensors: dict[str, torch.Tensor], meta: 
     try:
         save_file(tensors, str(tmp / STATE_TENSORS))
         (tmp / STATE_JSON).write_text(json.dumps(meta, default=_json_default))
+        apply_default_mode(tmp)
         last, old = out_dir / LAST, out_dir / _LAST_OLD
         if old.exists():
             shutil.rmtree(old)
