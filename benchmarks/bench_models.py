@@ -30,6 +30,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from _timing import MEMORY_METHOD, mib, peak_memory_bytes, time_call  # noqa: E402
 
+from svs_model.camera import KITTI_SIZE_WH  # noqa: E402
 from svs_model.config import get_preset  # noqa: E402
 from svs_model.networks import SVSNet  # noqa: E402
 from svs_model.pipeline import SVSPipeline  # noqa: E402
@@ -141,6 +142,16 @@ def opencv_rows(width: int, height: int) -> dict[str, Callable[[], object]]:
     }
 
 
+def full_frame_rows(width: int, height: int) -> dict[str, Callable[[], object]]:
+    """The baselines as `svs eval` runs them on the frame the pipeline itself is given
+    (numDisparities scaled with the width: 160 at 1242)."""
+    from svs_model.stereo_baselines import opencv_disparity
+
+    left, right = textured_pair(width, height)
+    return {f"svs eval's {m.upper()} on the {width}x{height} frame": (lambda m=m: opencv_disparity(left, right, m))
+            for m in ("sgbm", "bm")}
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
@@ -157,7 +168,7 @@ def main() -> None:
     torch.set_num_threads(args.threads)
     cv2.setNumThreads(args.threads)
     sw, sh = get_preset("tiny").smn_size_wh
-    cv_fns = opencv_rows(sw, sh)
+    cv_fns = {**opencv_rows(sw, sh), **full_frame_rows(*KITTI_SIZE_WH)}
     tiny_fns, info = model_rows("tiny")
     times = interleaved({**cv_fns, **tiny_fns}, args.repeats)
     if not args.skip_paper:

@@ -190,8 +190,10 @@ def load_pipeline(checkpoint_dir: str | None = None, preset: str | None = "tiny"
         if (preset in (None, "tiny")) and (SHIPPED_DIR / DEFAULT_CHECKPOINT / "config.json").is_file():
             checkpoint_dir = DEFAULT_CHECKPOINT
         else:
-            print(f"warning: no checkpoint given and no shipped {DEFAULT_CHECKPOINT}; using random "
-                  f"weights (preset {preset or 'tiny'})", file=sys.stderr)
+            why = (f"no shipped checkpoint for preset {preset!r}" if preset not in (None, "tiny")
+                   else f"no shipped {DEFAULT_CHECKPOINT}")
+            print(f"warning: no checkpoint given and {why}; using random weights "
+                  f"(preset {preset or 'tiny'})", file=sys.stderr)
     if checkpoint_dir is not None:
         model, infos["checkpoint"] = load_checkpoint(checkpoint_dir, preset=preset)
     elif vsn_from is not None or smn_from is not None:
