@@ -51,7 +51,7 @@ def main(out: Annotated[Path, typer.Option()] = Path("docs/images"),
     from playwright.sync_api import sync_playwright
 
     from svs_viz.demo import run_demo
-    from svs_viz.rerun_log import serve_rrd
+    from svs_viz.rerun_log import serve_rrd, stop_server
     from svs_viz.viser_app import Explorer, start_server
 
     pipeline = None
@@ -87,8 +87,7 @@ def main(out: Annotated[Path, typer.Option()] = Path("docs/images"),
             save_small_png(page.screenshot(), out / "rerun_viewer.png")
             browser.close()
     finally:
-        proc.terminate()
-        proc.wait(timeout=10)
+        stop_server(proc)
         server.stop()
         time.sleep(0.2)
 

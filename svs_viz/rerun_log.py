@@ -211,7 +211,10 @@ def serve_rrd(rrd: Path, host: str = "127.0.0.1", web_port: int = 9090, grpc_por
     cmd = [sys.executable, "-m", "rerun", "--serve-web", "--bind", host,
            "--web-viewer-port", str(web_port), "--port", str(grpc_port), str(rrd)]
     env = dict(os.environ, RERUN_ANALYTICS="false")
-    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    # A session of its own: `python -m rerun` runs the viewer binary as a child, which a
+    # plain terminate() of the wrapper would leave running.
+    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                            start_new_session=True)
     url = (f"http://{host}:{web_port}/?url=rerun%2Bhttp%3A%2F%2F{host}%3A{grpc_port}%2Fproxy")
     print(f"rerun web viewer: {url}  (Ctrl+C to stop)", file=sys.stderr)
     if not wait:
@@ -219,9 +222,22 @@ def serve_rrd(rrd: Path, host: str = "127.0.0.1", web_port: int = 9090, grpc_por
     try:
         proc.wait()
     except KeyboardInterrupt:
-        proc.terminate()
-        proc.wait(timeout=10)
+        stop_server(proc)
     return proc
+
+
+def stop_server(proc: subprocess.Popen) -> None:
+    """Stop a server started by :func:`serve_rrd`, the viewer binary it spawned included."""
+    import signal
+
+    try:
+        os.killpg(proc.pid, signal.SIGTERM)
+        proc.wait(timeout=10)
+    except ProcessLookupError:
+        pass
+    except subprocess.TimeoutExpired:
+        os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait(timeout=10)
 
 
 def temp_rrd_dir() -> Path:

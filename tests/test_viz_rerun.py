@@ -3,6 +3,7 @@ check entities, shapes, the time axis and the metrics; `rerun rrd verify` passes
 
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -153,3 +154,26 @@ def test_blueprint_builds():
 
     assert isinstance(blueprint(True, True), rrb.Blueprint)
     assert isinstance(blueprint(False, False), rrb.Blueprint)
+
+
+def test_serve_rrd_stop_leaves_no_viewer_running(tmp_path):
+    """`python -m rerun` runs the viewer binary as a child: stopping must end both."""
+    import time
+
+    from svs_viz.rerun_log import port_is_free, serve_rrd, stop_server
+
+    rrd = tmp_path / "one.rrd"
+    write_rrd([make_result(0)], rrd, LogSettings())
+    web_port, grpc_port = 19000 + os.getpid() % 500, 19600 + os.getpid() % 300
+    proc = serve_rrd(rrd, "127.0.0.1", web_port, grpc_port, wait=False)
+    try:
+        deadline = time.time() + 30
+        while port_is_free("127.0.0.1", grpc_port) and time.time() < deadline:
+            time.sleep(0.2)
+        assert not port_is_free("127.0.0.1", grpc_port), "the viewer never bound its port"
+    finally:
+        stop_server(proc)
+    time.sleep(0.5)
+    left = subprocess.run(["pgrep", "-f", f"--web-viewer-port {web_port}"], capture_output=True, text=True)
+    assert left.stdout.strip() == "", f"viewer processes left running: {left.stdout}"
+    assert port_is_free("127.0.0.1", grpc_port)

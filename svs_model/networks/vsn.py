@@ -21,6 +21,9 @@ from svs_model.ops import primitive_disparity, selection
 BRANCH_DECONVS = ((1, 1, 0), (4, 2, 1), (8, 4, 2), (16, 8, 4), (32, 16, 8))
 
 
+LOGIT_INIT_STD = 1e-4
+
+
 def rgb01_to_vgg(x: torch.Tensor) -> torch.Tensor:
     """(B, 3, H, W) RGB in [0, 1] -> BGR 0..255 minus the VGG mean (Caffe convention)."""
     mean = x.new_tensor(VGG_MEAN_BGR).view(1, 3, 1, 1)
@@ -83,6 +86,11 @@ class ViewSynthesisNet(nn.Module):
         self.branch_up = nn.ModuleList(bilinear_deconv(c, k, s, p) for k, s, p in BRANCH_DECONVS)
         self.head_up = bilinear_deconv(c, 4, 2, 1)
         self.head = nn.Sequential(conv_relu(c, c), nn.Conv2d(c, cfg.num_disparities, 3, padding=1))
+        # Start the softmax near uniform: with PyTorch's default init on Caffe-scale
+        # (0..255) features the logits' spread is ~30, P starts one-hot, softmax gradients
+        # vanish and training collapses to a constant disparity.
+        nn.init.normal_(self.head[1].weight, std=LOGIT_INIT_STD)
+        nn.init.zeros_(self.head[1].bias)
 
     def check_input(self, left01: torch.Tensor) -> None:
         if left01.ndim != 4 or left01.shape[1] != 3:
