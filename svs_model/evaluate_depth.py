@@ -119,12 +119,7 @@ def evaluate_depth_frames(preds: Mapping[str, np.ndarray], gts: Mapping[str, np.
     if cap not in CAPS:
         raise SVSError(f"cap: expected 80 or 50, got {cap!r}")
     min_depth, max_depth = CAPS[cap]
-    missing_pred = sorted(set(gts) - set(preds))
-    missing_gt = sorted(set(preds) - set(gts))
-    if missing_pred or missing_gt:
-        raise SVSError(describe_missing_ids(missing_pred, missing_gt))
-    if not gts:
-        raise SVSError("no frames to evaluate")
+    check_frame_ids(preds, gts)
     per_image = []
     for frame_id in sorted(gts):
         pred = check_depth_array(f"prediction {frame_id!r}", preds[frame_id])
@@ -150,6 +145,16 @@ def check_depth_array(name: str, array: np.ndarray) -> np.ndarray:
     if not (np.issubdtype(a.dtype, np.integer) or np.issubdtype(a.dtype, np.floating)):
         raise SVSError(f"{name}: expected a real-valued depth map, got dtype {a.dtype}")
     return a
+
+
+def check_frame_ids(preds: dict, gts: dict) -> None:
+    """Predictions and ground truth must hold the same, non-empty set of frame ids."""
+    missing_pred = sorted(set(gts) - set(preds))
+    missing_gt = sorted(set(preds) - set(gts))
+    if missing_pred or missing_gt:
+        raise SVSError(describe_missing_ids(missing_pred, missing_gt))
+    if not gts:
+        raise SVSError("no frames to evaluate")
 
 
 def describe_missing_ids(missing_pred: list[str], missing_gt: list[str]) -> str:

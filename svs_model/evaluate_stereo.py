@@ -102,14 +102,9 @@ def evaluate_stereo_frames(preds: Mapping[str, np.ndarray],
         are None unless every frame has an object map), epe (px), n_pixels (GT pixels),
         density (PERCENT of GT pixels with a real estimate).
     """
-    missing_pred = sorted(set(gts) - set(preds))
-    missing_gt = sorted(set(preds) - set(gts))
-    if missing_pred or missing_gt:
-        from svs_model.evaluate_depth import describe_missing_ids
+    from svs_model.evaluate_depth import check_frame_ids
 
-        raise SVSError(describe_missing_ids(missing_pred, missing_gt))
-    if not gts:
-        raise SVSError("no frames to evaluate")
+    check_frame_ids(preds, gts)
     per_frame = []
     for frame_id in sorted(gts):
         disp_gt, valid, obj_map = gts[frame_id]
