@@ -50,6 +50,18 @@ def resize_disparity(disparity_px: np.ndarray, width: int, height: int) -> np.nd
     return out * np.float32(scale)
 
 
+def resize_rgb(image: np.ndarray, width: int, height: int) -> np.ndarray:
+    """Resize an (H, W, C) image: area filter when shrinking, bilinear when enlarging.
+    The one image resize of training (augment) and inference (pipeline), so both agree."""
+    import cv2
+
+    if (image.shape[1], image.shape[0]) == (width, height):
+        return image
+    shrink = width < image.shape[1] or height < image.shape[0]
+    return cv2.resize(image, (int(width), int(height)),
+                      interpolation=cv2.INTER_AREA if shrink else cv2.INTER_LINEAR)
+
+
 def pixel_grid(height: int, width: int) -> tuple[np.ndarray, np.ndarray]:
     """(u, v) pixel coordinates, each (H, W) float32, pixel centres at integers."""
     v, u = np.mgrid[0:height, 0:width].astype(np.float32)

@@ -11,7 +11,6 @@ import sys
 import time
 from dataclasses import dataclass, replace
 
-import cv2
 import numpy as np
 import torch
 
@@ -25,7 +24,7 @@ from svs_model.checkpoint import (
 )
 from svs_model.config import SVSConfig, get_preset
 from svs_model.errors import SVSError
-from svs_model.geometry import disparity_to_depth, resize_disparity
+from svs_model.geometry import disparity_to_depth, resize_disparity, resize_rgb
 from svs_model.networks.svsnet import SVSNet
 from svs_model.prediction import MODES, Prediction
 
@@ -51,14 +50,6 @@ def check_image(image: np.ndarray, name: str = "image") -> np.ndarray:
     if image.min() < 0.0 or image.max() > 1.0:
         raise SVSError(f"{name}: float images must lie in [0, 1], got [{image.min():.3g}, {image.max():.3g}]")
     return np.round(image * 255.0).astype(np.uint8)
-
-
-def resize_rgb(image: np.ndarray, width: int, height: int) -> np.ndarray:
-    """Area filter when shrinking, bilinear when enlarging."""
-    if (image.shape[1], image.shape[0]) == (width, height):
-        return image
-    shrink = width < image.shape[1] or height < image.shape[0]
-    return cv2.resize(image, (width, height), interpolation=cv2.INTER_AREA if shrink else cv2.INTER_LINEAR)
 
 
 def to_tensor(images: list[np.ndarray], device: torch.device) -> torch.Tensor:

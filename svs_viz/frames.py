@@ -197,24 +197,13 @@ def resolve_camera(spec: CameraSpec, width: int, height: int, auto_calib: Path |
     """Camera for a ``width`` x ``height`` image: --calib, else --fx.. (fy = fx and the
     image centre by default; --fx and --baseline required), else a calibration found beside
     the input (KITTI drives), else KITTI's intrinsics scaled to the image with a notice."""
-    if spec.calib is not None and spec.explicit:
-        raise SVSError("--calib and --fx/--fy/--cx/--cy/--baseline exclude each other")
-    if spec.calib is not None:
-        from svs_model.data.calib import camera_from_calib
+    from svs_model.data.calib import camera_from_calib, camera_from_options
 
-        return camera_from_calib(spec.calib, width, height)
-    if spec.explicit:
-        if spec.fx is None or spec.baseline_m is None:
-            raise SVSError("--fx and --baseline are both needed when giving intrinsics")
-        if spec.fx <= 0 or spec.baseline_m <= 0:
-            raise SVSError("--fx and --baseline must be positive")
-        return Camera(fx=spec.fx, fy=spec.fy if spec.fy is not None else spec.fx,
-                      cx=spec.cx if spec.cx is not None else (width - 1) / 2.0,
-                      cy=spec.cy if spec.cy is not None else (height - 1) / 2.0,
-                      baseline_m=spec.baseline_m, width=width, height=height)
+    camera = camera_from_options(width, height, spec.calib, spec.fx, spec.fy, spec.cx, spec.cy,
+                                 spec.baseline_m)
+    if camera is not None:
+        return camera
     if auto_calib is not None:
-        from svs_model.data.calib import camera_from_calib
-
         return camera_from_calib(auto_calib, width, height)
     notice(width, height)
     return kitti_default_camera(width, height)

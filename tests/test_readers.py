@@ -412,3 +412,19 @@ def test_middlebury_missing_calib_key(tmp_path, rng):
     s = MiddleburyDataset(tmp_path)[0]
     assert not s.valid[0, 0] and s.disparity_px[0, 0] == 0
     assert s.depth_m[5, 5] == pytest.approx(0.15 * 100 / 8.0)
+
+
+def test_camera_from_options_defaults_and_conflicts(tmp_path):
+    from svs_model.data.calib import camera_from_options
+
+    assert camera_from_options(640, 192) is None
+    cam = camera_from_options(640, 192, fx=500.0, baseline_m=0.5)
+    assert (cam.fx, cam.fy, cam.cx, cam.cy, cam.baseline_m) == (500.0, 500.0, 319.5, 95.5, 0.5)
+    cam = camera_from_options(640, 192, fx=500.0, fy=510.0, cx=300.0, cy=90.0, baseline_m=0.3)
+    assert (cam.fy, cam.cx, cam.cy, cam.width, cam.height) == (510.0, 300.0, 90.0, 640, 192)
+    with pytest.raises(SVSError, match="must be given together"):
+        camera_from_options(640, 192, fx=500.0)
+    with pytest.raises(SVSError, match="must be positive"):
+        camera_from_options(640, 192, fx=-1.0, baseline_m=0.5)
+    with pytest.raises(SVSError, match="not both"):
+        camera_from_options(640, 192, calib=tmp_path / "calib.txt", fx=500.0, baseline_m=0.5)

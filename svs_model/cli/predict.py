@@ -14,23 +14,13 @@ MODE_HELP = "svs (synthesise the right view) | stereo_gt_right (match the real -
 
 def camera_for(image_wh: tuple[int, int], calib: Path | None, intrinsics: list[float | None]):
     """(camera, note): from --calib, from --fx/--fy/--cx/--cy/--baseline, else KITTI's."""
-    from svs_model.camera import Camera, kitti_default_camera
+    from svs_model.camera import kitti_default_camera
+    from svs_model.data.calib import camera_from_options
 
     width, height = image_wh
-    given = [v is not None for v in intrinsics]
-    if calib is not None and any(given):
-        raise SVSError("give either --calib or --fx/--fy/--cx/--cy/--baseline, not both")
-    if calib is not None:
-        from svs_model.data.calib import camera_from_calib
-
-        return camera_from_calib(calib, width, height), None
-    if any(given):
-        if not all(given):
-            raise SVSError("--fx, --fy, --cx, --cy and --baseline must be given together")
-        fx, fy, cx, cy, baseline = intrinsics
-        if fx <= 0 or fy <= 0 or baseline <= 0:
-            raise SVSError("--fx, --fy and --baseline must be positive")
-        return Camera(fx, fy, cx, cy, baseline, width, height), None
+    camera = camera_from_options(width, height, calib, *intrinsics)
+    if camera is not None:
+        return camera, None
     note = (f"no calibration given: depth uses KITTI's camera (fx 721.5 px, baseline 0.533 m) "
             f"scaled to {width}x{height}")
     return kitti_default_camera(width, height), note

@@ -19,6 +19,7 @@ import numpy as np
 
 from svs_model.data.sample import StereoSample
 from svs_model.errors import SVSError
+from svs_model.geometry import resize_rgb
 
 PAPER_VSN_WH = (640, 192)
 PAPER_VSN_BASE_SCALE = 1 / 1.9
@@ -33,11 +34,6 @@ def _nearest(a: np.ndarray, width: int, height: int) -> np.ndarray:
     return out.astype(bool) if dtype == np.bool_ else out
 
 
-def _resize_image(img: np.ndarray, width: int, height: int) -> np.ndarray:
-    shrink = width < img.shape[1] and height < img.shape[0]
-    return cv2.resize(img, (width, height), interpolation=cv2.INTER_AREA if shrink else cv2.INTER_LINEAR)
-
-
 def resize_sample(sample: StereoSample, width: int, height: int) -> StereoSample:
     """Resize the whole frame to ``width`` x ``height`` (disparity x width scale)."""
     w, h = sample.size_wh
@@ -46,8 +42,8 @@ def resize_sample(sample: StereoSample, width: int, height: int) -> StereoSample
     sx = width / w
     out = replace(
         sample,
-        left=_resize_image(sample.left, width, height),
-        right=None if sample.right is None else _resize_image(sample.right, width, height),
+        left=resize_rgb(sample.left, width, height),
+        right=None if sample.right is None else resize_rgb(sample.right, width, height),
         camera=None if sample.camera is None else sample.camera.resized(width, height),
         meta=dict(sample.meta),
     )

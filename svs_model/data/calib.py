@@ -240,3 +240,30 @@ def camera_from_calib(path: str | os.PathLike, width: int | None = None,
     if "P_rect_02" in kv or "P2" in kv:
         return _kitti_camera_from_kv(p, width, height)
     raise SVSError(f"{p}: unknown calibration format (expected P_rect_02, P2, cam0 or a camera.json)")
+
+
+def camera_from_options(width: int, height: int, calib: str | os.PathLike | None = None,
+                        fx: float | None = None, fy: float | None = None, cx: float | None = None,
+                        cy: float | None = None, baseline_m: float | None = None) -> Camera | None:
+    """The camera a command's ``--calib`` or ``--fx --fy --cx --cy --baseline`` name, for a
+    ``width`` x ``height`` image; None when neither was given (the caller picks a default).
+
+    With intrinsics, --fx and --baseline are required; --fy defaults to fx and --cx / --cy
+    to the image centre (pixel centres at integers).
+    """
+    explicit = any(v is not None for v in (fx, fy, cx, cy, baseline_m))
+    if calib is not None and explicit:
+        raise SVSError("give either --calib or --fx/--fy/--cx/--cy/--baseline, not both")
+    if calib is not None:
+        return camera_from_calib(calib, width, height)
+    if not explicit:
+        return None
+    if fx is None or baseline_m is None:
+        raise SVSError("--fx and --baseline must be given together (--fy, --cx, --cy default to "
+                       "fx and the image centre)")
+    fy = fx if fy is None else fy
+    if fx <= 0 or fy <= 0 or baseline_m <= 0:
+        raise SVSError("--fx, --fy and --baseline must be positive")
+    return Camera(fx=fx, fy=fy, cx=(width - 1) / 2.0 if cx is None else cx,
+                  cy=(height - 1) / 2.0 if cy is None else cy, baseline_m=baseline_m,
+                  width=width, height=height)

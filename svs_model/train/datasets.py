@@ -299,6 +299,15 @@ def _e2e_base_scale(src_w: int, out_w: int) -> float:
     return (out_w / PAPER_E2E_WH[0]) * (KITTI_SIZE_WH[0] / src_w)
 
 
+def stereo_sample(source, key: Key, what: str) -> tuple[StereoSample, np.random.Generator | None]:
+    """The sample a sampler key names, and its augmentation RNG (None: no augmentation)."""
+    index, rng = key_rng(key)
+    s = source[index]
+    if s.right is None:
+        raise SVSError(f"{s.source_id or index}: {what} needs a right view")
+    return s, rng
+
+
 class VSNTrainSet(Dataset):
     """VSN stage: {"left", "right"} (3, h, w) float in [0, 1] at the VSN size (SPEC 2 augmentation)."""
 
@@ -309,10 +318,7 @@ class VSNTrainSet(Dataset):
         return len(self.source)
 
     def __getitem__(self, key: Key) -> dict:
-        index, rng = key_rng(key)
-        s = self.source[index]
-        if s.right is None:
-            raise SVSError(f"{s.source_id or index}: VSN training needs a right view")
+        s, rng = stereo_sample(self.source, key, "VSN training")
         if rng is None:
             s = resize_sample(s, *self.vsn_wh)
         else:
@@ -336,10 +342,7 @@ class SMNTrainSet(Dataset):
         return len(self.source)
 
     def __getitem__(self, key: Key) -> dict:
-        index, rng = key_rng(key)
-        s = self.source[index]
-        if s.right is None:
-            raise SVSError(f"{s.source_id or index}: SMN training needs a right view")
+        s, rng = stereo_sample(self.source, key, "SMN training")
         w, h = s.size_wh
         if rng is None:
             s = resize_sample(s, *self.smn_wh)
@@ -364,10 +367,7 @@ class E2ETrainSet(Dataset):
         return len(self.source)
 
     def __getitem__(self, key: Key) -> dict:
-        index, rng = key_rng(key)
-        s = self.source[index]
-        if s.right is None:
-            raise SVSError(f"{s.source_id or index}: end-to-end training needs a right view")
+        s, rng = stereo_sample(self.source, key, "end-to-end training")
         if rng is None:
             s = resize_sample(s, *self.smn_wh)
         else:
