@@ -2,14 +2,16 @@
 
     python benchmarks/bench_models.py [--repeats 10] [--threads 2] [--skip-paper]
 
-For each preset (tiny, paper): the VSN at its size, the SMN at 2x that size and the whole
-pipeline (``SVSPipeline.predict`` on a 1242x375 KITTI-sized
-frame: resizing, both networks, the protocol's post-processing), in float32 and under
-bfloat16 autocast; OpenCV StereoBM / StereoSGBM (numDisparities 64, blockSize 5, default
-and 3-way modes) on a pair of the tiny SMN's size (640x192). Calls are interleaved round
-by round so that a busy machine slows every row alike; times are medians (min beside).
-Prints a markdown table with parameters, GFLOP (torch's FlopCounterMode: convolutions and
-matrix products), peak allocator memory and the ratio to SGBM.
+For each preset (tiny, paper): the VSN at its size, the SMN at 2x that size, and the whole
+pipeline (``SVSPipeline.predict``: resizing, both networks, the protocol's post-processing)
+on a frame of the SMN's size and on a 1242x375 KITTI-sized frame; each in float32 and in
+bfloat16 (``precision="bf16"``). OpenCV StereoBM / StereoSGBM (numDisparities 64 = the tiny
+VSN's 33 disparities at 320 px scaled to 640, blockSize 5, default and 3-way modes) run on
+a pair of the tiny SMN's size (640x192), and as `svs eval` runs them on the 1242x375 frame.
+Calls are interleaved round by round so that a busy machine slows every row alike; times
+are medians (min beside). Prints a markdown table with parameters, GFLOP (torch's
+FlopCounterMode: convolutions and matrix products), peak allocator memory and the ratio to
+SGBM.
 
 On a shared machine set ``OMP_WAIT_POLICY=PASSIVE``: with busy-waiting OpenMP threads that
 get preempted, multi-threaded torch runs several times slower than single-threaded.
@@ -33,7 +35,7 @@ from _timing import MEMORY_METHOD, mib, peak_memory_bytes, time_call  # noqa: E4
 from svs_model.camera import KITTI_SIZE_WH  # noqa: E402
 from svs_model.config import get_preset  # noqa: E402
 from svs_model.networks import SVSNet  # noqa: E402
-from svs_model.pipeline import SVSPipeline  # noqa: E402
+from svs_model.pipeline import PRECISIONS, SVSPipeline  # noqa: E402
 
 FRAME_WH = (1242, 375)
 
@@ -78,52 +80,55 @@ def interleaved(
 
 
 def model_rows(preset: str) -> tuple[dict, dict]:
-    """(callables, info) for one preset: vsn / smn / model / pipeline, fp32 and bf16."""
+    """(callables, info) for one preset: VSN / SMN / pipeline in fp32 and in bf16 (weights
+    cast by ``cast_network``, as ``load_pipeline(precision="bf16")`` does), and, for the
+    tiny preset, both networks on a 64x32 VSN input, where the arithmetic is negligible
+    and what is left is the per-operator cost of eager PyTorch."""
     torch.manual_seed(0)
     cfg = get_preset(preset)
-    model = SVSNet(cfg).eval().to(memory_format=torch.channels_last)
+    base = SVSNet(cfg).eval().to(memory_format=torch.channels_last)
     (w, h), (sw, sh) = cfg.vsn_size_wh, cfg.smn_size_wh
     cl = torch.channels_last
     left_vsn = torch.rand(1, 3, h, w).contiguous(memory_format=cl)
     left_smn = torch.rand(1, 3, sh, sw).contiguous(memory_format=cl)
     right_smn = torch.rand(1, 3, sh, sw).contiguous(memory_format=cl)
+    small_vsn = torch.rand(1, 3, 32, 64).contiguous(memory_format=cl)
+    small_smn = torch.rand(1, 3, 64, 128).contiguous(memory_format=cl)
     frame = textured_pair(*FRAME_WH)[0]
+    same_size_frame = textured_pair(sw, sh)[0]
     fns, info = {}, {}
-    for precision in ("fp32", "bf16"):
-        bf16 = precision == "bf16"
+    for precision in PRECISIONS:
+        pipe = SVSPipeline(model=base, config=cfg, info={}, device=torch.device("cpu"),
+                           precision=precision)
+        model = pipe.model  # cast copy for bf16
 
-        def run(f, bf16=bf16):
+        def run(f):
             def call():
-                with (
-                    torch.inference_mode(),
-                    torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16),
-                ):
+                with torch.inference_mode():
                     return f()
 
             return call
 
-        pipe = SVSPipeline(
-            model=model, config=cfg, info={}, device=torch.device("cpu"), precision=precision
-        )
+        def both(m=model, lv=small_vsn, ls=small_smn):
+            return m.match(ls, m.upsample(m.synthesize(lv)["right"]))
+
         rows = {
-            f"{preset} VSN {w}x{h}": (run(lambda: model.synthesize(left_vsn)), model.vsn),
-            f"{preset} SMN {sw}x{sh}": (run(lambda: model.match(left_smn, right_smn)), model.smn),
-            f"{preset} pipeline ({FRAME_WH[0]}x{FRAME_WH[1]} in)": (
-                lambda p=pipe: p.predict(frame),
-                model,
-            ),
+            f"{preset} VSN {w}x{h}": (run(lambda m=model: m.synthesize(left_vsn)), model.vsn),
+            f"{preset} SMN {sw}x{sh}": (run(lambda m=model: m.match(left_smn, right_smn)), model.smn),
+            f"{preset} pipeline ({sw}x{sh} in)": (lambda p=pipe: p.predict(same_size_frame), model),
+            f"{preset} pipeline ({FRAME_WH[0]}x{FRAME_WH[1]} in)": (lambda p=pipe: p.predict(frame), model),
         }
+        if preset == "tiny":
+            rows[f"{preset} VSN + SMN at 64x32 (per-op floor)"] = (run(both), model)
         for name, (fn, module) in rows.items():
             key = f"{name} {precision}"
             fns[key] = fn
-            if not bf16:
-                info[key] = {
-                    "params": n_params(module),
-                    "gflop": gflop(fn),
-                    "peak": mib(peak_memory_bytes(fn)),
-                }
-            else:
-                info[key] = {"params": n_params(module), "gflop": None, "peak": None}
+            measured = precision == "fp32" and "floor" not in name
+            info[key] = {
+                "params": n_params(module),
+                "gflop": gflop(fn) if measured else None,
+                "peak": mib(peak_memory_bytes(fn)) if measured else None,
+            }
     return fns, info
 
 

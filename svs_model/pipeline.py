@@ -7,6 +7,7 @@ W_orig / W_net so that it is in original-image pixels; depth = fx * B / disparit
 
 from __future__ import annotations
 
+import copy
 import sys
 import time
 from dataclasses import dataclass, replace
@@ -25,10 +26,12 @@ from svs_model.checkpoint import (
 from svs_model.config import SVSConfig, get_preset
 from svs_model.errors import SVSError
 from svs_model.geometry import disparity_to_depth, resize_disparity, resize_rgb
+from svs_model.networks.layers import cast_network
 from svs_model.networks.svsnet import SVSNet
 from svs_model.prediction import MODES, Prediction
 
 MIN_SIZE_PX = 32
+PRECISIONS = {"fp32": torch.float32, "bf16": torch.bfloat16}
 DEFAULT_CHECKPOINT = "tiny-e2e"
 
 
@@ -68,8 +71,10 @@ class SVSPipeline:
     """A loaded SVSNet plus the pre/post-processing around it.
 
     Attributes: model (eval mode, channels_last), config (SVSConfig), info (checkpoint info
-    dicts), device, precision (``"fp32"``, or ``"bf16"``: convolutions under bfloat16
-    autocast, about 1e-2 px of disparity error, faster on CPUs with AMX / AVX512-BF16).
+    dicts), device, precision: ``"fp32"``, or ``"bf16"``: the convolutions' weights and
+    activations in bfloat16, the softmax, the selection layer and the grouped deconvolutions
+    in float32; 2-3x faster convolutions on CPUs with AMX, and about 0.5 % of disparity
+    error (tests/test_pipeline.py). A model in the other dtype is copied and cast.
     """
 
     model: SVSNet
@@ -77,6 +82,13 @@ class SVSPipeline:
     info: dict
     device: torch.device
     precision: str = "fp32"
+
+    def __post_init__(self) -> None:
+        if self.precision not in PRECISIONS:
+            raise SVSError(f"precision must be one of {', '.join(PRECISIONS)}, got {self.precision!r}")
+        dtype = PRECISIONS[self.precision]
+        if self.model.smn.predict6.weight.dtype != dtype:
+            self.model = cast_network(copy.deepcopy(self.model), dtype)
 
     def predict(self, image_rgb_uint8: np.ndarray, right: np.ndarray | None = None,
                 camera: Camera | None = None, mode: str = "svs") -> Prediction:
@@ -110,8 +122,7 @@ class SVSPipeline:
         (w, h), (sw, sh) = self.config.vsn_size_wh, self.config.smn_size_wh
         left_vsn = to_tensor([resize_rgb(im, w, h) for im in images], self.device)
         t1 = time.perf_counter()
-        autocast = torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=self.precision == "bf16")
-        with torch.inference_mode(), autocast:
+        with torch.inference_mode():
             vsn_out = self.model.synthesize(left_vsn)
             t2 = time.perf_counter()
             smn_out = None
@@ -168,10 +179,10 @@ def load_pipeline(checkpoint_dir: str | None = None, preset: str | None = "tiny"
     preset: the preset the checkpoints must be for (None: take the checkpoint's).
     vsn_from / smn_from: stage checkpoints whose VSN / SMN(+upsample) weights replace those
         of ``checkpoint_dir`` (e.g. tiny-vsn + tiny-smn = "SVS without finetuning").
-    precision: ``"fp32"`` (default) or ``"bf16"`` (autocast; see SVSPipeline).
+    precision: ``"fp32"`` (default) or ``"bf16"`` (see SVSPipeline).
     """
-    if precision not in ("fp32", "bf16"):
-        raise SVSError(f"precision must be 'fp32' or 'bf16', got {precision!r}")
+    if precision not in PRECISIONS:
+        raise SVSError(f"precision must be one of {', '.join(PRECISIONS)}, got {precision!r}")
     try:
         dev = torch.device(device)
     except (RuntimeError, TypeError) as e:
@@ -205,4 +216,5 @@ def load_pipeline(checkpoint_dir: str | None = None, preset: str | None = "tiny"
         infos["smn"] = load_parts_from(model, smn_from, ("upsample", "smn"), preset=preset)
     # channels_last: oneDNN's convolutions are ~1.5x faster on it for these narrow layers.
     model = model.to(dev).to(memory_format=torch.channels_last).eval()
+    cast_network(model, PRECISIONS[precision])  # in place: SVSPipeline then copies nothing
     return SVSPipeline(model=model, config=model.cfg, info=infos, device=dev, precision=precision)

@@ -13,7 +13,12 @@ import torch.nn.functional as F
 from svs_model.config import SMNConfig, VSNConfig, get_preset
 from svs_model.errors import SVSError
 from svs_model.networks import DispFullNet, DispNetC, SVSNet, ViewSynthesisNet
-from svs_model.networks.layers import LearnedUpsample, bilinear_deconv, clamp_non_negative
+from svs_model.networks.layers import (
+    LearnedUpsample,
+    bilinear_deconv,
+    cast_network,
+    clamp_non_negative,
+)
 from svs_model.networks.vgg import CONV_INDICES, VGG16Features, load_vgg16_weights
 from svs_model.networks.vsn import rgb01_to_vgg, vgg_to_rgb01
 
@@ -281,6 +286,24 @@ def test_learned_upsample_equals_bilinear_on_the_whole_image():
     with torch.no_grad():
         torch.testing.assert_close(up(x), F.interpolate(x, scale_factor=2, mode="bilinear", align_corners=False))
     assert up.deconv.weight.requires_grad
+
+
+def test_cast_network_keeps_grouped_deconvs_in_fp32_and_outputs_follow_the_input():
+    torch.manual_seed(0)
+    model = cast_network(SVSNet(get_preset("tiny")).eval(), torch.bfloat16)
+    assert model.smn.predict6.weight.dtype == torch.bfloat16
+    assert model.upsample.deconv.weight.dtype == torch.float32
+    x = torch.rand(1, 3, 8, 8)
+    with torch.no_grad():
+        ref = model.upsample(x)  # fp32 in, fp32 out
+        low = model.upsample(x.bfloat16())  # bf16 in: computed in fp32, returned in bf16
+    assert ref.dtype == torch.float32 and low.dtype == torch.bfloat16
+    torch.testing.assert_close(low, model.upsample(x.bfloat16().float()).bfloat16())
+    with torch.no_grad():
+        out = model(torch.rand(1, 3, 96, 320), torch.rand(1, 3, 192, 640))
+    # probabilities, the right view and every prediction come back in fp32
+    assert out["prob"].dtype == out["right"].dtype == out["disparity"].dtype == torch.float32
+    torch.testing.assert_close(out["prob"].sum(1), torch.ones(1, 96, 320), atol=1e-5, rtol=0)
 
 
 def test_smn_config_errors():

@@ -155,6 +155,34 @@ def test_without_checkpoint_random_weights_warn(capsys, monkeypatch, tmp_path):
 def test_bf16_precision_stays_close_to_fp32(pipe, image):
     from dataclasses import replace
 
+    from svs_model.networks.layers import GroupedDeconv
+
     fast = replace(pipe, precision="bf16")
+    # a cast copy: the fp32 pipeline's weights are untouched
+    assert fast.model is not pipe.model
+    assert pipe.model.smn.conv1[0].weight.dtype == torch.float32
+    assert fast.model.smn.conv1[0].weight.dtype == torch.bfloat16
+    assert fast.model.vsn.backbone.features[0].weight.dtype == torch.bfloat16
+    assert all(m.weight.dtype == torch.float32 for m in fast.model.modules() if isinstance(m, GroupedDeconv))
     a, b = pipe.predict(image), fast.predict(image)
-    assert np.abs(a.disparity_px - b.disparity_px).mean() < 0.05 * max(1.0, float(a.disparity_px.mean()))
+    assert b.prob_volume.dtype == np.float32 and b.disparity_px.dtype == np.float32
+    np.testing.assert_allclose(b.prob_volume.sum(0), 1.0, atol=1e-5)  # softmax kept in fp32
+    assert np.abs(a.disparity_px - b.disparity_px).mean() < 0.02 * max(1.0, float(a.disparity_px.mean()))
+    # the synthetic right view is rendered in fp32 from bf16 probabilities: within a grey level or two
+    assert np.abs(a.right_view.astype(int) - b.right_view.astype(int)).mean() < 2.0
+    with pytest.raises(SVSError, match="precision"):
+        replace(pipe, precision="fp16")
+
+
+def test_shipped_bf16_pipeline_matches_fp32_on_a_synth_frame():
+    from svs_model.checkpoint import SHIPPED_DIR
+    from svs_model.data.synth import render_scene
+
+    if not (SHIPPED_DIR / "tiny-e2e" / "config.json").is_file():
+        pytest.skip("no shipped tiny-e2e checkpoint")
+    scene = render_scene(9_000_123, 640, 192)
+    fp32, bf16 = load_pipeline(), load_pipeline(precision="bf16")
+    a, b = fp32.predict(scene.left), bf16.predict(scene.left)
+    mean_disp = float(a.disparity_px.mean())
+    assert mean_disp > 2.0  # a trained model, not a constant
+    assert np.abs(a.disparity_px - b.disparity_px).mean() < 0.01 * mean_disp

@@ -91,6 +91,8 @@ class DispFullNet(nn.Module):
 
     def forward(self, left01: torch.Tensor, right01: torch.Tensor) -> list[torch.Tensor]:
         self.check_input(left01, right01)
+        dtype = self.predict6.weight.dtype  # run in the weights' dtype (see cast_network)
+        left01, right01 = left01.to(dtype), right01.to(dtype)
         batch = left01.shape[0]
         # Shared conv1/conv2: run both views as one batch.
         conv1 = self.conv1(torch.cat([left01, right01], 0))

@@ -51,14 +51,27 @@ def bilinear_kernel(kernel: int) -> torch.Tensor:
 
 
 class GroupedDeconv(nn.ConvTranspose2d):
-    """A transposed conv that always runs in float32: oneDNN has no fast bfloat16 path for
-    grouped (depthwise) deconvolutions, so under bf16 autocast they would be ~10x slower."""
+    """A transposed conv that runs in its weights' dtype (kept float32 by ``cast_network``)
+    and returns its input's dtype: oneDNN has no fast bfloat16 path for grouped (depthwise)
+    deconvolutions, which are 2-10x slower in bfloat16 than in float32."""
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         if torch.is_autocast_enabled("cpu") or torch.is_autocast_enabled("cuda"):
             with torch.autocast(x.device.type, enabled=False):
-                return super().forward(x.float())
-        return super().forward(x)
+                return super().forward(x.to(self.weight.dtype)).to(x.dtype)
+        if x.dtype == self.weight.dtype:
+            return super().forward(x)
+        return super().forward(x.to(self.weight.dtype)).to(x.dtype)
+
+
+def cast_network(module: nn.Module, dtype: torch.dtype) -> nn.Module:
+    """Cast a network's weights to ``dtype`` in place for inference, keeping the grouped
+    deconvolutions in float32 (see ``GroupedDeconv``); returns the module."""
+    module.to(dtype)
+    for m in module.modules():
+        if isinstance(m, GroupedDeconv):
+            m.float()
+    return module
 
 
 def bilinear_deconv(channels: int, kernel: int, stride: int, padding: int) -> nn.ConvTranspose2d:

@@ -104,20 +104,25 @@ class ViewSynthesisNet(nn.Module):
 
     def probabilities(self, image_vgg: torch.Tensor) -> torch.Tensor:
         """(B, 3, h, w) Caffe-normalised image -> (B, D, h, w) disparity probabilities."""
-        pools = self.backbone(image_vgg)
+        pools = self.backbone(image_vgg.to(self.head[1].weight.dtype))
         feats = [branch(p) for branch, p in zip(self.branches, pools[:4], strict=True)]
         feats.append(self.top(pools[4]))
         summed = sum(up(f) for up, f in zip(self.branch_up, feats, strict=True))
         x = self.head[0](torch.relu(self.head_up(torch.relu(summed))))
-        # The D-channel logits in NCHW (the softmax over channels and the selection are
-        # several times slower on channels_last), in float32 also under bf16 autocast.
+        # The softmax over channels and the selection want NCHW (several times slower on
+        # channels_last). In float32 the D-channel conv is cheapest run in NCHW; in bfloat16
+        # it is 3x faster on channels_last, which outweighs the layout change after it.
         last = self.head[1]
-        logits = F.conv2d(x.contiguous(), last.weight.contiguous(), last.bias, padding=1).float()
-        return torch.softmax(logits, dim=1)
+        if x.dtype == torch.bfloat16:
+            logits = last(x).contiguous()
+        else:
+            logits = F.conv2d(x.contiguous(), last.weight.contiguous(), last.bias, padding=1)
+        return torch.softmax(logits.float(), dim=1)
 
     def forward(self, left01: torch.Tensor) -> dict[str, torch.Tensor]:
         self.check_input(left01)
-        image_vgg = rgb01_to_vgg(left01)
+        # float32 for the selection: bf16's 8-bit mantissa would quantise 0..255 to steps of 1
+        image_vgg = rgb01_to_vgg(left01.float())
         prob = self.probabilities(image_vgg)
         # Selection on the mean-subtracted image: columns past the edge read the mean colour.
         # (contiguous: the op's loops over d are slow on channels_last tensors)
