@@ -31,6 +31,7 @@ DEPTH_DATASETS = ("synth", "kitti-eigen", "kitti2015")
 DEPTH_KEYS = ("abs_rel", "sq_rel", "rmse", "rmse_log", "a1", "a2", "a3")
 STEREO_KEYS = ("d1_bg", "d1_fg", "d1_all", "epe")
 CROPS = ("garg", "eigen", "none")
+PRECISIONS = ("fp32", "bf16")  # svs_model.pipeline.PRECISIONS, without importing torch here
 DEFAULT_SIZE_WH = (1242, 375)
 
 
@@ -544,7 +545,8 @@ def checkpoint_parts(name_or_folder: str) -> tuple[str, tuple[str, ...]]:
 
 
 def load_method_pipeline(method: str, checkpoint: str | None, vsn_from: str | None = None,
-                         smn_from: str | None = None, preset: str | None = "tiny", device: str = "cpu"):
+                         smn_from: str | None = None, preset: str | None = "tiny", device: str = "cpu",
+                         precision: str = "fp32"):
     """The SVS pipeline for ``method``, refusing checkpoints that lack the parts it reads
     (e.g. a ``vsn``-stage checkpoint for ``--method svs``) or are of another preset."""
     needed = METHOD_PARTS[method]
@@ -565,7 +567,8 @@ def load_method_pipeline(method: str, checkpoint: str | None, vsn_from: str | No
                        f"({what}): give an e2e checkpoint, or --vsn-from / --smn-from")
     from svs_model.pipeline import load_pipeline
 
-    return load_pipeline(checkpoint, preset=preset, device=device, vsn_from=vsn_from, smn_from=smn_from)
+    return load_pipeline(checkpoint, preset=preset, device=device, vsn_from=vsn_from, smn_from=smn_from,
+                         precision=precision)
 
 
 # ---------------------------------------------------------------------------------------

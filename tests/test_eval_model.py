@@ -174,11 +174,25 @@ def test_eval_real_kitti2015_sgbm(real_data, tmp_path):
     assert 0.0 < got["cap80"]["abs_rel"] < 0.3
 
 
-def test_eval_synth_render_cli(ckpts):
-    """--dataset synth without --root renders fresh test scenes at --size."""
-    res = run_cli(["eval", "--dataset", "synth", "--num", "2", "--size", SIZE, "--method", "stereo_gt_right",
-                   "--checkpoint", str(ckpts / "tiny-smn")])
-    assert "0-80 m" in res.stdout and "D1-bg" in res.stdout
+def test_eval_synth_render_cli(ckpts, tmp_path):
+    """--dataset synth without --root renders fresh test scenes at --size; bf16 scores
+    stay within a fraction of a percent of fp32's."""
+    reports = {}
+    for precision in ("fp32", "bf16"):
+        out = tmp_path / f"{precision}.json"
+        res = run_cli(["eval", "--dataset", "synth", "--num", "2", "--size", SIZE, "--method", "stereo_gt_right",
+                       "--checkpoint", str(ckpts / "tiny-smn"), "--precision", precision, "--json", str(out)])
+        assert "0-80 m" in res.stdout and "D1-bg" in res.stdout
+        reports[precision] = json.loads(out.read_text())
+    assert reports["bf16"]["precision"] == "bf16"
+    a, b = reports["fp32"]["cap80"]["abs_rel"], reports["bf16"]["cap80"]["abs_rel"]
+    assert a != b and abs(a - b) < 0.01 * a
+
+
+def test_precision_names_agree():
+    from svs_model import evaluation, pipeline
+
+    assert tuple(pipeline.PRECISIONS) == evaluation.PRECISIONS
 
 
 # ------------------------------------------------------------------ bad input
@@ -190,6 +204,7 @@ def test_eval_synth_render_cli(ckpts):
     (["--dataset", "synth", "--cap", "70"], "--cap"),
     (["--dataset", "synth", "--seed", "5"], "training seed"),
     (["--dataset", "synth", "--size", "big"], "--size"),
+    (["--dataset", "synth", "--precision", "fp16"], "--precision"),
 ])
 def test_eval_bad_options(args, needle, tmp_path):
     args = [a.replace("MISSING", str(tmp_path / "missing")) for a in args]

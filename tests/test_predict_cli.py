@@ -76,6 +76,21 @@ def test_explicit_intrinsics_and_stereo_gt_right(setup):
     np.testing.assert_array_equal(read_image_rgb(out / "frame_right_view.png").shape, (96, 320, 3))
 
 
+def test_bf16_precision_writes_the_same_outputs_close_to_fp32(setup):
+    root, ckpt = setup
+    outs = {}
+    for precision in ("fp32", "bf16"):
+        out = root / f"out_{precision}"
+        result = run([str(root / "frame.png"), "--checkpoint", str(ckpt), "--out", str(out),
+                      "--precision", precision])
+        assert result.exit_code == 0, result.output
+        outs[precision] = load_npy(out / "frame_disparity.npy")
+    a, b = outs["fp32"], outs["bf16"]
+    assert b.shape == a.shape == (H, W) and b.dtype == np.float32
+    assert not np.array_equal(a, b)  # bf16 really ran
+    assert np.abs(a - b).mean() < 0.02 * a.mean()
+
+
 def test_calib_file_gives_the_camera(setup):
     import json
 
@@ -96,6 +111,7 @@ def test_calib_file_gives_the_camera(setup):
     (["--mode", "stereo_gt_right"], "needs one --right per image"),
     (["--fx", "500"], "must be given together"),
     (["--mode", "mono"], "--mode must be one of"),
+    (["--precision", "fp16"], "--precision must be one of"),
 ])
 def test_bad_options_raise_one_line_errors(setup, extra, message):
     root, ckpt = setup

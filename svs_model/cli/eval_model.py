@@ -29,6 +29,7 @@ def eval_model(
     preset: Annotated[str, typer.Option(help="Preset the checkpoints must be for.")] = "tiny",
     batch_size: Annotated[int, typer.Option(help="Frames per network forward.")] = 4,
     device: Annotated[str, typer.Option(help="torch device.")] = "cpu",
+    precision: Annotated[str, typer.Option(help="fp32 | bf16 (bfloat16 convolutions).")] = "fp32",
 ) -> None:
     """Evaluate a method on a dataset: the seven depth metrics per cap and D1 / EPE."""
     import time
@@ -39,6 +40,7 @@ def eval_model(
     ev.check_choice(dataset, ev.DATASETS, "--dataset")
     ev.check_choice(method, ev.METHODS, "--method")
     ev.check_choice(crop, ev.CROPS, "--crop")
+    ev.check_choice(precision, ev.PRECISIONS, "--precision")
     caps = ev.check_caps(cap)
     size_wh = ev.parse_size(size)
     ev.check_test_seed(seed)
@@ -54,7 +56,8 @@ def eval_model(
     if method in ev.NETWORK_METHODS:
         if checkpoint is None and vsn_from is None and smn_from is None:
             checkpoint = "tiny-e2e"
-        pipeline = ev.load_method_pipeline(method, checkpoint, vsn_from, smn_from, preset=preset, device=device)
+        pipeline = ev.load_method_pipeline(method, checkpoint, vsn_from, smn_from, preset=preset, device=device,
+                                               precision=precision)
         ckpt_info = {k: {"path": v.get("path"), "stage": v.get("stage"), "preset": v.get("preset")}
                      for k, v in pipeline.info.items()}
 
@@ -64,7 +67,7 @@ def eval_model(
     typer.echo(ev.eval_markdown(label, scores, caps), nl=False)
     if json_out is not None:
         report = {"dataset": dataset, "root": None if root is None else str(root), "method": method,
-                  "checkpoint": ckpt_info, "crop": crop, "caps": list(caps), **scores,
+                  "checkpoint": ckpt_info, "precision": precision if pipeline is not None else None, "crop": crop, "caps": list(caps), **scores,
                   "meta": {"seed": seed if dataset == "synth" and root is None else None,
                            "size_wh": list(size_wh) if dataset == "synth" and root is None else None,
                            "seconds": time.perf_counter() - t0}}

@@ -65,6 +65,8 @@ def predict(
     cy: Annotated[float | None, typer.Option(help="Principal point y (px).")] = None,
     baseline: Annotated[float | None, typer.Option(help="Stereo baseline (m).")] = None,
     device: Annotated[str, typer.Option(help="torch device.")] = "cpu",
+    precision: Annotated[str, typer.Option(help="fp32 | bf16 (bfloat16 convolutions: 1.4-3x faster "
+                                                  "on CPUs with AMX).")] = "fp32",
 ) -> None:
     """Predict disparity (px, original resolution) and metric depth for each image.
 
@@ -72,11 +74,13 @@ def predict(
     <stem>_prob_volume.npy (float16, D x h x w) and <stem>_prob_disparity.npy to --out.
     """
     from svs_model.io_utils import read_image_rgb
-    from svs_model.pipeline import load_pipeline
+    from svs_model.pipeline import PRECISIONS, load_pipeline
     from svs_model.prediction import MODES
 
     if mode not in MODES:
         raise SVSError(f"--mode must be one of {', '.join(MODES)}, got {mode!r}")
+    if precision not in PRECISIONS:
+        raise SVSError(f"--precision must be one of {', '.join(PRECISIONS)}, got {precision!r}")
     rights = list(right or [])
     if mode == "stereo_gt_right" and len(rights) != len(images):
         raise SVSError(f"--mode stereo_gt_right needs one --right per image ({len(images)} images, "
@@ -90,7 +94,7 @@ def predict(
         raise SVSError(f"{out}: --out exists and is not a folder")
     lefts = [read_image_rgb(p) for p in images]  # fail on a bad file before loading the model
     right_images = [read_image_rgb(p) for p in rights]
-    pipe = load_pipeline(checkpoint, preset=None, device=device)
+    pipe = load_pipeline(checkpoint, preset=None, device=device, precision=precision)
     intrinsics = [fx, fy, cx, cy, baseline]
     noted = False
     for i, (path, left) in enumerate(zip(images, lefts, strict=True)):
