@@ -91,7 +91,7 @@ class DispFullNet(nn.Module):
 
     def forward(self, left01: torch.Tensor, right01: torch.Tensor) -> list[torch.Tensor]:
         self.check_input(left01, right01)
-        dtype = self.predict6.weight.dtype  # run in the weights' dtype (see cast_network)
+        dtype = self.conv1[0].weight.dtype  # the first layer decides (see cast_network)
         left01, right01 = left01.to(dtype), right01.to(dtype)
         batch = left01.shape[0]
         # Shared conv1/conv2: run both views as one batch.

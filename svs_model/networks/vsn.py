@@ -104,7 +104,7 @@ class ViewSynthesisNet(nn.Module):
 
     def probabilities(self, image_vgg: torch.Tensor) -> torch.Tensor:
         """(B, 3, h, w) Caffe-normalised image -> (B, D, h, w) disparity probabilities."""
-        pools = self.backbone(image_vgg.to(self.head[1].weight.dtype))
+        pools = self.backbone(image_vgg.to(self.backbone.features[0].weight.dtype))
         feats = [branch(p) for branch, p in zip(self.branches, pools[:4], strict=True)]
         feats.append(self.top(pools[4]))
         summed = sum(up(f) for up, f in zip(self.branch_up, feats, strict=True))
