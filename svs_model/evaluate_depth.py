@@ -63,7 +63,8 @@ def resize_depth_nearest(depth_m: np.ndarray, height: int, width: int) -> np.nda
     d = np.asarray(depth_m, np.float32)
     if d.shape == (height, width):
         return d
-    return cv2.resize(d, (int(width), int(height)), interpolation=cv2.INTER_NEAREST)
+    # pixel centres, as geometry.resize_disparity (plain INTER_NEAREST shifts by half a pixel)
+    return cv2.resize(d, (int(width), int(height)), interpolation=cv2.INTER_NEAREST_EXACT)
 
 
 def depth_metrics(gt_m: np.ndarray, pred_m: np.ndarray, min_depth: float, max_depth: float,

@@ -205,3 +205,20 @@ def test_eval_stereo_real_kitti2015_sgbm(tmp_path, real_data):
     assert res.exit_code == 0, res.output
     payload = json.loads(out.read_text())
     assert 3.0 < payload["d1_all"] < 25.0 and payload["d1_bg"] is None
+
+
+@pytest.mark.parametrize(("args", "fragments"), [
+    (("eval-depth", "--cap", "abc"), ("--cap", "valid integer", "svs eval-depth --help")),
+    (("eval-depth", "--no-such-option"), ("No such option", "--no-such-option")),
+    (("predict",), ("Missing argument",)),
+    (("no-such-command",), ("No such command",)),
+])
+def test_parser_errors_are_one_line_exit_2(args, fragments):
+    """The option parser's own errors read like ours: one ``error:`` line, exit code 2."""
+    assert_one_line_error(run_svs(*args), *fragments)
+
+
+def test_help_exits_0_and_no_arguments_show_help():
+    assert run_svs("--help").returncode == 0
+    proc = run_svs()
+    assert proc.returncode == 2 and "Usage: svs" in proc.stdout

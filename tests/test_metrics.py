@@ -377,3 +377,17 @@ def test_colorize_depth_and_scalar():
     assert (s[0, 3] == 0).all()
     with pytest.raises(SVSError):
         colorize_scalar(np.zeros((2, 2)), cmap="nope")
+
+
+def test_depth_resize_samples_pixel_centres_like_the_disparity_resize():
+    from svs_model.evaluate_depth import resize_depth_nearest
+    from svs_model.geometry import resize_disparity
+
+    src = np.arange(1, 16, dtype=np.float32).reshape(3, 5)
+    out = resize_depth_nearest(src, 7, 12)
+    # independent: destination pixel centre (x + 0.5) maps to source column floor((x + 0.5) * 5 / 12)
+    rows = np.floor((np.arange(7) + 0.5) * 3 / 7).astype(int)
+    cols = np.floor((np.arange(12) + 0.5) * 5 / 12).astype(int)
+    np.testing.assert_array_equal(out, src[rows][:, cols])
+    # the disparity resize picks the same source pixels (and rescales the values by 12 / 5)
+    np.testing.assert_allclose(resize_disparity(src, 12, 7), out * 12 / 5, rtol=1e-6)

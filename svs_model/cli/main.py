@@ -45,15 +45,27 @@ for _name, _module, _func in COMMANDS:
 
 
 def main() -> None:
-    """Entry point: user-facing errors become one line on stderr and exit code 2."""
+    """Entry point: user-facing errors, ours and the option parser's, become one line on
+    stderr and exit code 2."""
     try:
-        app()
+        # standalone_mode=False: the parser raises its usage errors instead of printing a box
+        code = app(standalone_mode=False)
+    except typer.TyperException as e:  # typer's bundled click: usage errors, bad values
+        ctx = getattr(e, "ctx", None)
+        if type(e).__name__ == "NoArgsIsHelpError" and ctx is not None:
+            print(ctx.get_help())
+            sys.exit(2)
+        message = e.format_message() if hasattr(e, "format_message") else str(e)
+        hint = f" (see `{ctx.command_path} --help`)" if ctx is not None else ""
+        print(f"error: {message}{hint}", file=sys.stderr)
+        sys.exit(getattr(e, "exit_code", 2) or 2)
     except SVSError as e:
         print(f"error: {e}", file=sys.stderr)
         sys.exit(2)
-    except KeyboardInterrupt:
+    except (KeyboardInterrupt, typer.Abort):
         print("interrupted", file=sys.stderr)
         sys.exit(130)
+    sys.exit(code if isinstance(code, int) else 0)
 
 
 if __name__ == "__main__":
