@@ -428,3 +428,23 @@ def test_camera_from_options_defaults_and_conflicts(tmp_path):
         camera_from_options(640, 192, fx=-1.0, baseline_m=0.5)
     with pytest.raises(SVSError, match="not both"):
         camera_from_options(640, 192, calib=tmp_path / "calib.txt", fx=500.0, baseline_m=0.5)
+
+
+def test_shared_pair_reading_and_index_checks(tmp_path):
+    from svs_model.data.checks import check_index, read_rectified_pair
+    from svs_model.io_utils import write_image_rgb
+
+    assert check_index(-1, 3) == 2 and check_index(0, 3) == 0
+    for bad in (3, -4):
+        with pytest.raises(IndexError):
+            check_index(bad, 3)
+    left = np.zeros((4, 6, 3), np.uint8)
+    write_image_rgb(tmp_path / "l.png", left)
+    write_image_rgb(tmp_path / "r.png", left[:, :5])
+    with pytest.raises(SVSError, match=r"r\.png: size 5x4 differs from the left image 6x4"):
+        read_rectified_pair(tmp_path / "l.png", tmp_path / "r.png")
+    with pytest.raises(SVSError, match="right image"):
+        read_rectified_pair(tmp_path / "l.png", tmp_path / "missing.png")
+    write_image_rgb(tmp_path / "r.png", left + 7)
+    got_left, got_right = read_rectified_pair(tmp_path / "l.png", tmp_path / "r.png")
+    assert (got_right == 7).all() and got_left.shape == (4, 6, 3)

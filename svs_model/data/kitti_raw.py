@@ -14,10 +14,10 @@ import cv2
 import numpy as np
 
 from svs_model.data.calib import kitti_camera, read_kitti_raw_calib
+from svs_model.data.checks import check_index, read_rectified_pair
 from svs_model.data.sample import StereoSample
 from svs_model.errors import SVSError
 from svs_model.geometry import depth_to_disparity
-from svs_model.io_utils import read_image_rgb
 
 # The Eigen lists name .jpg (monodepth converted KITTI's png); a plain download has .png.
 IMAGE_FALLBACK_SUFFIXES = (".jpg", ".png", ".jpeg")
@@ -160,15 +160,9 @@ class KittiRawDataset:
         return self._calib_cache[date_dir]
 
     def __getitem__(self, index: int) -> StereoSample:
-        if not -len(self) <= index < len(self):
-            raise IndexError(index)
-        rel_left, rel_right = self.pairs[index]
+        rel_left, rel_right = self.pairs[check_index(index, len(self))]
         left_path = resolve_image(self.root / rel_left)
-        left = read_image_rgb(left_path)
-        right = read_image_rgb(resolve_image(self.root / rel_right))
-        if right.shape != left.shape:
-            raise SVSError(f"{self.root / rel_right}: size {right.shape[1]}x{right.shape[0]} differs "
-                           f"from the left image {left.shape[1]}x{left.shape[0]}")
+        left, right = read_rectified_pair(left_path, resolve_image(self.root / rel_right))
         h, w = left.shape[:2]
         calib = self.calib_for(rel_left)
         # The P matrices refer to the rectified size; a resized copy of the drive gets scaled.

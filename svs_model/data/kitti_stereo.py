@@ -19,12 +19,12 @@ import numpy as np
 
 from svs_model.camera import kitti_default_camera
 from svs_model.data.calib import camera_from_calib, read_key_values, read_kitti_object_calib
-from svs_model.data.checks import check_size
+from svs_model.data.checks import check_index, check_size, read_rectified_pair
 from svs_model.data.kitti_raw import read_velodyne, velodyne_depth
 from svs_model.data.sample import StereoSample
 from svs_model.errors import SVSError
 from svs_model.geometry import depth_to_disparity
-from svs_model.io_utils import read_image_rgb, read_kitti_disparity, require_file
+from svs_model.io_utils import read_kitti_disparity
 
 # (left, right, disp_occ, disp_noc, obj_map) names per benchmark
 NAMES = {
@@ -135,13 +135,9 @@ class KittiStereoDataset:
         return len(self.frames)
 
     def __getitem__(self, index: int) -> StereoSample:
-        if not -len(self) <= index < len(self):
-            raise IndexError(index)
-        f = self.frames[index]
-        left = read_image_rgb(require_file(f.left, "left image"))
-        right = read_image_rgb(require_file(f.right, "right image"))
+        f = self.frames[check_index(index, len(self))]
+        left, right = read_rectified_pair(f.left, f.right)
         h, w = left.shape[:2]
-        check_size(f.right, right, w, h)
         meta = {"dataset": _dataset_name(f), "left_path": str(f.left)}
         if f.calib is not None:
             camera = camera_from_calib(f.calib, w, h)

@@ -12,10 +12,10 @@ import numpy as np
 
 from svs_model.camera import Camera
 from svs_model.data.calib import read_middlebury_calib
-from svs_model.data.checks import check_size
+from svs_model.data.checks import check_index, check_size, read_rectified_pair
 from svs_model.data.sample import StereoSample
 from svs_model.errors import SVSError
-from svs_model.io_utils import read_image_rgb, read_pfm, require_file
+from svs_model.io_utils import read_pfm
 
 
 def middlebury_depth(disparity_px: np.ndarray, valid: np.ndarray, focal_px: float,
@@ -49,13 +49,9 @@ class MiddleburyDataset:
         return len(self.scenes)
 
     def __getitem__(self, index: int) -> StereoSample:
-        if not -len(self) <= index < len(self):
-            raise IndexError(index)
-        scene = self.scenes[index]
-        left = read_image_rgb(scene / "im0.png")
-        right = read_image_rgb(require_file(scene / "im1.png", "right image"))
+        scene = self.scenes[check_index(index, len(self))]
+        left, right = read_rectified_pair(scene / "im0.png", scene / "im1.png")
         h, w = left.shape[:2]
-        check_size(scene / "im1.png", right, w, h)
         calib_path = scene / "calib.txt"
         calib = read_middlebury_calib(calib_path)
         if (calib["width"], calib["height"]) != (w, h):

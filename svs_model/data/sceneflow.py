@@ -18,10 +18,10 @@ import numpy as np
 
 from svs_model.camera import Camera
 from svs_model.data.calib import read_camera_json
-from svs_model.data.checks import check_size
+from svs_model.data.checks import check_index, check_size, read_rectified_pair
 from svs_model.data.sample import StereoSample
 from svs_model.errors import SVSError
-from svs_model.io_utils import read_image_rgb, read_pfm, require_file
+from svs_model.io_utils import read_pfm
 
 FLYINGTHINGS_FOCAL_PX = 1050.0
 FLYINGTHINGS_BASELINE = 1.0
@@ -94,13 +94,9 @@ class SceneFlowDataset:
         return len(self.pairs)
 
     def __getitem__(self, index: int) -> StereoSample:
-        if not -len(self) <= index < len(self):
-            raise IndexError(index)
-        p = self.pairs[index]
-        left = read_image_rgb(require_file(p.left, "left image"))
-        right = read_image_rgb(require_file(p.right, "right image"))
+        p = self.pairs[check_index(index, len(self))]
+        left, right = read_rectified_pair(p.left, p.right)
         h, w = left.shape[:2]
-        check_size(p.right, right, w, h)
         if self._camera is not None:
             camera = self._camera
             if (camera.width, camera.height) != (w, h):
