@@ -192,7 +192,10 @@ def spawn_viewer(results: Iterable[FrameResult], settings: LogSettings = LogSett
 
 
 def port_is_free(host: str, port: int) -> bool:
+    """Whether a server could listen on ``port`` now. SO_REUSEADDR, as servers set it:
+    connections of a server just stopped linger in TIME_WAIT and must not count."""
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
         try:
             s.bind((host, port))
         except OSError:

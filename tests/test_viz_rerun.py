@@ -177,3 +177,58 @@ def test_serve_rrd_stop_leaves_no_viewer_running(tmp_path):
     left = subprocess.run(["pgrep", "-f", f"--web-viewer-port {web_port}"], capture_output=True, text=True)
     assert left.stdout.strip() == "", f"viewer processes left running: {left.stdout}"
     assert port_is_free("127.0.0.1", grpc_port)
+
+
+def test_svs_log_serve_cli_serves_the_web_viewer_and_stops_on_ctrl_c(tmp_path):
+    """The whole `svs log --serve` path: model, recording, server; Ctrl+C (SIGINT) stops
+    the server and its viewer binary, and the command exits 0."""
+    import signal
+    import time
+    import urllib.request
+
+    from svs_model.io_utils import write_image_rgb
+    from svs_viz.rerun_log import port_is_free
+
+    image = tmp_path / "frame.png"
+    write_image_rgb(image, textured_image(H, W, 3))
+    web_port, grpc_port = 20000 + os.getpid() % 500, 20600 + os.getpid() % 300
+    svs = Path(sys.executable).with_name("svs")
+    proc = subprocess.Popen([str(svs), "log", str(image), "--serve", "--web-port", str(web_port),
+                             "--grpc-port", str(grpc_port)],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        page, deadline = None, time.time() + 90
+        while page is None and time.time() < deadline and proc.poll() is None:
+            try:
+                with urllib.request.urlopen(f"http://127.0.0.1:{web_port}/", timeout=2) as r:
+                    page = r.read().decode(errors="replace")
+            except OSError:
+                time.sleep(0.5)
+        assert page is not None, f"no web viewer on port {web_port}: {proc.poll()} {proc.stderr.read() if proc.poll() is not None else ''}"
+        assert "<html" in page.lower()
+        assert not port_is_free("127.0.0.1", grpc_port)
+    finally:
+        proc.send_signal(signal.SIGINT)
+        _, err = proc.communicate(timeout=30)
+    assert proc.returncode == 0, err
+    assert f"127.0.0.1:{web_port}" in err  # the URL it printed
+    time.sleep(0.5)
+    left = subprocess.run(["pgrep", "-f", f"--web-viewer-port {web_port}"], capture_output=True, text=True)
+    assert left.stdout.strip() == "", f"viewer processes left running: {left.stdout}"
+    assert port_is_free("127.0.0.1", web_port) and port_is_free("127.0.0.1", grpc_port)
+
+
+def test_serve_rrd_refuses_a_port_another_server_listens_on(tmp_path):
+    import socket
+
+    from svs_viz.rerun_log import port_is_free, serve_rrd
+
+    with socket.socket() as busy:
+        busy.bind(("127.0.0.1", 0))
+        busy.listen()
+        port = busy.getsockname()[1]
+        assert not port_is_free("127.0.0.1", port)
+        with pytest.raises(SVSError, match=rf"port {port} \(gRPC\) on 127.0.0.1 is in use"):
+            serve_rrd(tmp_path / "x.rrd", "127.0.0.1", web_port=port + 1 if port < 65535 else port - 1,
+                      grpc_port=port, wait=False)
+    assert port_is_free("127.0.0.1", port)
