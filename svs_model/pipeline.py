@@ -3,6 +3,11 @@
 The whole image is resized (no crop) to the VSN size and to the SMN size (2x); the
 predicted disparity is resized (nearest) back to the original size and multiplied by
 W_orig / W_net so that it is in original-image pixels; depth = fx * B / disparity.
+
+The presets' SMN sizes are multiples of 64, as the SMN's six stride-2 stages need. A
+network built for another size goes through ``SVSNet.match``, which pads the pair on the
+right and bottom by edge replication to the next multiple of 64 and crops every output
+back (the column origin, hence the disparities, is unchanged).
 """
 
 from __future__ import annotations

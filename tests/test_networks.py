@@ -111,6 +111,34 @@ def test_smn_rejects_sizes_that_are_not_multiples_of_64(tiny_model):
         tiny_model.smn(torch.rand(1, 3, 96, 320), torch.rand(1, 3, 96, 320))
 
 
+def test_match_pads_other_sizes_by_replication_and_crops_every_level(tiny_model):
+    torch.manual_seed(5)
+    h, w = 150, 500  # pads to 192 x 512
+    left, right = torch.rand(1, 3, h, w), torch.rand(1, 3, h, w)
+    with torch.no_grad():
+        got = tiny_model.match(left, right)
+        # independent: replicate the last row / column by indexing, run the SMN, crop
+        rows = torch.arange(192).clamp(max=h - 1)
+        cols = torch.arange(512).clamp(max=w - 1)
+        ref = tiny_model.smn(left[:, :, rows][:, :, :, cols], right[:, :, rows][:, :, :, cols])
+    assert got["disparity"].shape == (1, 1, h, w)
+    for k, (lvl, full) in enumerate(zip(got["pyramid"], ref, strict=True)):
+        scale = 2 ** (6 - k)
+        assert lvl.shape[-2:] == (-(-h // scale), -(-w // scale))
+        torch.testing.assert_close(lvl, full[..., : lvl.shape[-2], : lvl.shape[-1]])
+    torch.testing.assert_close(got["disparity"], ref[-1][..., :h, :w])
+    # multiples of 64 are not padded, and mismatched pairs are refused
+    with torch.no_grad():
+        torch.testing.assert_close(tiny_model.match(left[..., :128, :256], right[..., :128, :256])["disparity"],
+                                   tiny_model.smn(left[..., :128, :256], right[..., :128, :256])[-1])
+    with pytest.raises(SVSError, match="differ in size"):
+        tiny_model.match(left, right[..., :-1])
+    # gradients reach both inputs through the padding
+    left.requires_grad_(True)
+    tiny_model.match(left, right)["disparity"].sum().backward()
+    assert left.grad is not None and left.grad.abs().sum() > 0
+
+
 def test_svsnet_outputs_and_stereo_gt_right_switch(tiny_model):
     torch.manual_seed(2)
     left_vsn, left_smn, right_smn = torch.rand(1, 3, 96, 320), torch.rand(1, 3, 192, 640), torch.rand(1, 3, 192, 640)

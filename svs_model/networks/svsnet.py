@@ -9,7 +9,7 @@ from torch import nn
 
 from svs_model.config import SVSConfig
 from svs_model.errors import SVSError
-from svs_model.networks.dispnet import DispFullNet
+from svs_model.networks.dispnet import SIZE_MULTIPLE, DispFullNet
 from svs_model.networks.layers import LearnedUpsample
 from svs_model.networks.vsn import ViewSynthesisNet
 
@@ -43,12 +43,31 @@ class SVSNet(nn.Module):
         return self.vsn(left_vsn01)
 
     def match(self, left_smn01: torch.Tensor, right_smn01: torch.Tensor) -> dict[str, torch.Tensor]:
-        """SMN alone: dict(pyramid, disparity (B, 1, H, W) at the SMN input size)."""
+        """SMN alone on (B, 3, H, W) RGB [0, 1] pairs of any size: dict(pyramid, disparity
+        (B, 1, H, W) in pixels of the input).
+
+        The SMN's six stride-2 stages need multiples of 64, so other sizes are padded on the
+        right and bottom by edge replication (zeros would put a false vertical edge at the
+        border for the correlation to match) and every output is cropped back: the disparity
+        to H x W, pyramid level k (1 / 2^k of the padded size) to ceil(H / 2^k) x ceil(W / 2^k).
+        Padding on the right and bottom leaves the column origin, hence disparities, unchanged.
+        """
+        h, w = left_smn01.shape[-2:]
+        if right_smn01.shape[-2:] != (h, w):
+            raise SVSError(f"SMN inputs differ in size: {w}x{h} and "
+                           f"{right_smn01.shape[-1]}x{right_smn01.shape[-2]}")
+        pad_h, pad_w = -h % SIZE_MULTIPLE, -w % SIZE_MULTIPLE
+        if pad_h or pad_w:
+            left_smn01 = F.pad(left_smn01, (0, pad_w, 0, pad_h), mode="replicate")
+            right_smn01 = F.pad(right_smn01, (0, pad_w, 0, pad_h), mode="replicate")
         pyramid = self.smn(left_smn01, right_smn01)
+        if pad_h or pad_w:
+            full_h = h + pad_h
+            pyramid = [lvl[..., : -(-h * lvl.shape[-2] // full_h), : -(-w * lvl.shape[-1] // (w + pad_w))]
+                       for lvl in pyramid]
         disparity = pyramid[-1]
-        if disparity.shape[-2:] != left_smn01.shape[-2:]:  # DispNetC stops at 1/2
-            disparity = F.interpolate(disparity, size=left_smn01.shape[-2:], mode="bilinear",
-                                      align_corners=False)
+        if disparity.shape[-2:] != (h, w):  # DispNetC stops at 1/2
+            disparity = F.interpolate(disparity, size=(h, w), mode="bilinear", align_corners=False)
         return {"pyramid": pyramid, "disparity": disparity}
 
     def forward(self, left_vsn01: torch.Tensor, left_smn01: torch.Tensor,
