@@ -109,6 +109,31 @@ def test_tiny_pyramid_shapes_units_and_non_negative(tiny_model):
 def test_smn_rejects_sizes_that_are_not_multiples_of_64(tiny_model):
     with pytest.raises(SVSError, match="multiple of 64"):
         tiny_model.smn(torch.rand(1, 3, 96, 320), torch.rand(1, 3, 96, 320))
+    with pytest.raises(SVSError, match="at least 64x64"):
+        tiny_model.smn(torch.rand(1, 3, 0, 64), torch.rand(1, 3, 0, 64))
+
+
+@pytest.mark.parametrize("where", ["vsn", "smn", "match"])
+def test_networks_refuse_non_float_nan_and_wrong_channels(tiny_model, where):
+    def call(x):
+        if where == "vsn":
+            return tiny_model.vsn(x)
+        if where == "smn":
+            return tiny_model.smn(x, x.clone())
+        return tiny_model.match(x[..., :100, :300], x[..., :100, :300].clone())  # padded path
+
+    size = (96, 320) if where == "vsn" else (128, 320)
+    good = torch.rand(1, 3, *size)
+    with pytest.raises(SVSError, match="float tensor"):
+        call((good * 255).to(torch.uint8))
+    bad = good.clone()
+    bad[0, 1, 5, 7] = float("nan")
+    with pytest.raises(SVSError, match="NaN or inf"):
+        call(bad)
+    with pytest.raises(SVSError, match=r"\(B, 3"):
+        call(torch.rand(1, 4, *size))
+    with pytest.raises(SVSError, match="VSN input size must be a multiple of 32"):
+        tiny_model.vsn(torch.rand(1, 3, 0, 32))
 
 
 def test_match_pads_other_sizes_by_replication_and_crops_every_level(tiny_model):

@@ -15,6 +15,7 @@ from svs_model.errors import SVSError
 from svs_model.networks.layers import (
     LEAKY_SLOPE,
     bilinear_deconv,
+    check_image_tensor,
     clamp_non_negative,
     conv_leaky,
     deconv_leaky,
@@ -86,8 +87,11 @@ class DispFullNet(nn.Module):
             raise SVSError(f"SMN inputs must be two (B, 3, H, W) tensors of one shape, got "
                            f"{tuple(left01.shape)} and {tuple(right01.shape)}")
         h, w = left01.shape[-2:]
-        if h % SIZE_MULTIPLE or w % SIZE_MULTIPLE:
-            raise SVSError(f"SMN input size must be a multiple of {SIZE_MULTIPLE}, got {w}x{h}")
+        if h % SIZE_MULTIPLE or w % SIZE_MULTIPLE or h < SIZE_MULTIPLE or w < SIZE_MULTIPLE:
+            raise SVSError(f"SMN input size must be a multiple of {SIZE_MULTIPLE} (at least "
+                           f"{SIZE_MULTIPLE}x{SIZE_MULTIPLE}), got {w}x{h}")
+        check_image_tensor(left01, "SMN left input")
+        check_image_tensor(right01, "SMN right input")
 
     def forward(self, left01: torch.Tensor, right01: torch.Tensor) -> list[torch.Tensor]:
         self.check_input(left01, right01)

@@ -9,7 +9,18 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from svs_model.errors import SVSError
+
 LEAKY_SLOPE = 0.1
+
+
+def check_image_tensor(x: torch.Tensor, what: str) -> None:
+    """SVSError unless ``x`` is a float tensor without NaN or inf (one reduction, ~1 pass)."""
+    if not isinstance(x, torch.Tensor) or not x.is_floating_point():
+        got = x.dtype if isinstance(x, torch.Tensor) else type(x).__name__
+        raise SVSError(f"{what} must be a float tensor (RGB in [0, 1]), got {got}")
+    if not bool(torch.isfinite(x).all()):
+        raise SVSError(f"{what} contains NaN or inf values")
 
 
 def conv_leaky(in_ch: int, out_ch: int, kernel: int, stride: int = 1) -> nn.Sequential:

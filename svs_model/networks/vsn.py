@@ -13,7 +13,7 @@ from torch import nn
 
 from svs_model.config import VSNConfig
 from svs_model.errors import SVSError
-from svs_model.networks.layers import bilinear_deconv, conv_relu
+from svs_model.networks.layers import bilinear_deconv, check_image_tensor, conv_relu
 from svs_model.networks.vgg import VGG_MEAN_BGR, VGG16Features
 from svs_model.ops import primitive_disparity, selection
 
@@ -93,14 +93,15 @@ class ViewSynthesisNet(nn.Module):
         nn.init.zeros_(self.head[1].bias)
 
     def check_input(self, left01: torch.Tensor) -> None:
-        if left01.ndim != 4 or left01.shape[1] != 3:
-            raise SVSError(f"VSN input must be (B, 3, h, w), got {tuple(left01.shape)}")
+        if not isinstance(left01, torch.Tensor) or left01.ndim != 4 or left01.shape[1] != 3:
+            raise SVSError(f"VSN input must be (B, 3, h, w), got {tuple(getattr(left01, 'shape', ()))}")
+        check_image_tensor(left01, "VSN input")
         h, w = left01.shape[-2:]
         if self.cfg.top == "fc" and (h, w) != (self.cfg.height, self.cfg.width):
             raise SVSError(f"this VSN has the fc top sized for {self.cfg.width}x{self.cfg.height}; "
                            f"got input {w}x{h}")
-        if h % 32 or w % 32:
-            raise SVSError(f"VSN input size must be a multiple of 32, got {w}x{h}")
+        if h % 32 or w % 32 or h < 32 or w < 32:
+            raise SVSError(f"VSN input size must be a multiple of 32 (at least 32x32), got {w}x{h}")
 
     def probabilities(self, image_vgg: torch.Tensor) -> torch.Tensor:
         """(B, 3, h, w) Caffe-normalised image -> (B, D, h, w) disparity probabilities."""
