@@ -13,6 +13,7 @@ import json
 import os
 import shutil
 import tempfile
+from dataclasses import replace
 from pathlib import Path
 
 import torch
@@ -193,10 +194,24 @@ def load_parts_from(model: SVSNet, name_or_folder: str | os.PathLike, parts: tup
     if missing:
         raise SVSError(f"{folder}: stage {info['stage']!r} checkpoint has no {', '.join(missing)} weights")
     cfg = SVSConfig.from_dict(info["config"])
+    # A BatchNorm-stage VSN continues without BN (SPEC 2): its BN is folded into the convs.
+    fold_bn = ("vsn" in parts and cfg.vsn.batchnorm and not model.cfg.vsn.batchnorm
+               and replace(cfg.vsn, batchnorm=False) == model.cfg.vsn)
     for part in parts:
         key = {"vsn": "vsn", "smn": "smn", "upsample": "smn_scale"}[part]
-        if getattr(cfg, key) != getattr(model.cfg, key):
+        if getattr(cfg, key) != getattr(model.cfg, key) and not (part == "vsn" and fold_bn):
             raise SVSError(f"{folder}: its {part} config differs from the model's ({key})")
     state = {k: v for k, v in read_weights(folder).items() if part_of(k) in parts}
+    if fold_bn:
+        from svs_model.networks.vsn import ViewSynthesisNet, fold_batchnorm
+
+        with_bn = ViewSynthesisNet(cfg.vsn)
+        try:
+            with_bn.load_state_dict({k[len("vsn."):]: v for k, v in state.items() if part_of(k) == "vsn"})
+        except RuntimeError as e:
+            raise SVSError(f"{folder / WEIGHTS_FILE}: {str(e).splitlines()[0]}") from None
+        folded = fold_batchnorm(with_bn.eval()).state_dict()
+        state = {**{k: v for k, v in state.items() if part_of(k) != "vsn"},
+                 **{f"vsn.{k}": v for k, v in folded.items()}}
     load_parts(model, folder, state, parts)
-    return {**info, "path": str(folder)}
+    return {**info, "path": str(folder), "batchnorm_folded": fold_bn}

@@ -94,6 +94,40 @@ def test_batchnorm_variant_of_the_branches():
     assert out["prob"].shape == (2, 33, 64, 128)
 
 
+def test_fold_batchnorm_keeps_the_function_and_dropping_bn_would_not():
+    from svs_model.networks.vsn import fold_batchnorm
+
+    torch.manual_seed(3)
+    vsn = ViewSynthesisNet(replace(TINY.vsn, batchnorm=True))
+    with torch.no_grad():
+        for m in vsn.modules():
+            if isinstance(m, torch.nn.BatchNorm2d):
+                m.running_mean.uniform_(-2, 2)
+                m.running_var.uniform_(0.3, 3)
+                m.weight.uniform_(0.5, 1.5)
+                m.bias.uniform_(-1, 1)
+        vsn.head[1].weight.normal_(std=1e-3)  # an unsaturated softmax shows differences
+    vsn.eval()
+    folded = fold_batchnorm(vsn).eval()
+    assert folded.cfg.batchnorm is False
+    assert not any(isinstance(m, torch.nn.BatchNorm2d) for m in folded.modules())
+    x = torch.rand(2, 3, 64, 128)
+    with torch.no_grad():
+        want, got = vsn(x), folded(x)
+        torch.testing.assert_close(got["prob"], want["prob"], atol=1e-6, rtol=1e-4)
+        # the authors' "drop BN" without folding changes the function
+        dropped = ViewSynthesisNet(replace(TINY.vsn, batchnorm=False)).eval()
+        state = folded.state_dict()
+        original = vsn.state_dict()
+        for k in list(state):
+            if k.startswith("branches.") and k.endswith(".0.weight"):
+                state[k] = original[k]  # the conv as trained with BN after it
+            elif k.startswith("branches.") and k.endswith(".0.bias"):
+                state[k] = torch.zeros_like(state[k])
+        dropped.load_state_dict(state)
+        assert (dropped(x)["prob"] - want["prob"]).abs().max() > 1e-4
+
+
 def test_tiny_pyramid_shapes_units_and_non_negative(tiny_model):
     torch.manual_seed(1)
     with torch.no_grad():

@@ -405,6 +405,38 @@ def test_three_stages_chain_into_loadable_checkpoints(tmp_path, fake_synth):
     assert 0 < drift < 0.05
 
 
+def test_batchnorm_vsn_stage_continues_without_bn_folded(tmp_path, fake_synth):
+    """SPEC 2's two VSN phases: `train vsn --batchnorm`, then `train vsn --vsn-from` that
+    checkpoint without BN. The second run starts from exactly the BN network's function."""
+    from svs_model.checkpoint import load_checkpoint, load_parts_from
+    from svs_model.config import get_preset
+    from svs_model.networks import SVSNet
+
+    common = ["--preset", "tiny", "--steps", "2", "--batch-size", "2", "--num-scenes", "4", "--device", "cpu",
+              "--workers", "0", "--no-progress"]
+    _invoke(["train", "vsn", "--batchnorm", "--out", str(tmp_path / "bn"), *common])
+    bn_model, bn_info = load_checkpoint(tmp_path / "bn" / "tiny-vsn")
+    assert bn_info["config"]["vsn"]["batchnorm"] is True
+    assert any(isinstance(m, torch.nn.BatchNorm2d) for m in bn_model.modules())
+
+    plain = SVSNet(get_preset("tiny")).eval()
+    info = load_parts_from(plain, tmp_path / "bn" / "tiny-vsn", ("vsn",), preset="tiny")
+    assert info["batchnorm_folded"] is True
+    assert not any(isinstance(m, torch.nn.BatchNorm2d) for m in plain.modules())
+    x = torch.rand(1, 3, 96, 320)
+    with torch.no_grad():
+        want, got = bn_model.eval().vsn(x), plain.vsn(x)
+    torch.testing.assert_close(got["prob"], want["prob"], atol=1e-5, rtol=1e-4)
+    torch.testing.assert_close(got["right"], want["right"], atol=1e-4, rtol=1e-4)
+
+    _invoke(["train", "vsn", "--vsn-from", str(tmp_path / "bn" / "tiny-vsn"), "--out", str(tmp_path / "v2"),
+             *common])
+    _, info2 = load_checkpoint(tmp_path / "v2" / "tiny-vsn")
+    assert info2["config"]["vsn"]["batchnorm"] is False and info2["step"] == 2
+    with pytest.raises(SVSError, match="vsn stage only"):
+        _invoke(["train", "smn", "--batchnorm", "--data", "synth-flying", "--out", str(tmp_path / "s"), *common])
+
+
 def test_smn_overfits_a_fixed_batch():
     from svs_model.config import get_preset
     from svs_model.networks.svsnet import SVSNet

@@ -34,6 +34,9 @@ def train(
     num_scenes: Annotated[int | None, typer.Option("--num-scenes", help="SVS-Synth training scenes (default: the recipe's)")] = None,
     workers: Annotated[int | None, typer.Option("--workers", help="DataLoader worker processes")] = None,
     progress: Annotated[bool, typer.Option("--progress/--no-progress", help="show the progress bar")] = True,
+    batchnorm: Annotated[bool, typer.Option("--batchnorm", help="vsn: BatchNorm in the pool1..pool4 branches "
+                                            "(the authors' first stage); a later `train vsn --vsn-from` "
+                                            "run continues without it, BN folded into the convs")] = False,
 ) -> None:
     """Train the VSN (self-supervised), the SMN (disparity supervision) or both end to end."""
     from dataclasses import replace
@@ -53,8 +56,9 @@ def train(
         raise SVSError(f"{root}: --root folder not found")
     recipe = get_recipe(preset)
     if stage == "recipe":
-        if data is not None or vsn_from or smn_from:
-            raise SVSError("train recipe sets --data, --vsn-from and --smn-from per stage; drop them")
+        if data is not None or vsn_from or smn_from or batchnorm:
+            raise SVSError("train recipe sets --data, --vsn-from, --smn-from and the VSN's BatchNorm per "
+                           "stage; drop them")
         run_recipe(preset, out, root=root, seed=seed, resume=resume, device=device, amp=amp,
                    rerun_path=rerun, steps=steps, batch_size=batch_size, lr=lr, num_scenes=num_scenes,
                    num_workers=workers, progress=progress)
@@ -64,5 +68,6 @@ def train(
         stage_recipe = replace(stage_recipe, num_scenes=num_scenes)
     run = StageRun(recipe=stage_recipe, preset=preset, out_dir=out, checkpoint_dir=out / f"{preset}-{stage}",
                    root=root, seed=seed, resume=resume, device=device, amp=amp, rerun_path=rerun,
-                   vsn_from=vsn_from, smn_from=smn_from, num_workers=workers, progress=progress)
+                   vsn_from=vsn_from, smn_from=smn_from, num_workers=workers, progress=progress,
+                   batchnorm=batchnorm)
     run_stage(run)

@@ -130,3 +130,32 @@ class ViewSynthesisNet(nn.Module):
         prob = prob.contiguous()
         right_vgg = selection(prob, image_vgg.contiguous(), padding=self.cfg.padding)
         return {"prob": prob, "right": vgg_to_rgb01(right_vgg), "prob_disparity": primitive_disparity(prob)}
+
+
+def fold_batchnorm(vsn: ViewSynthesisNet) -> ViewSynthesisNet:
+    """The same function as ``vsn`` (eval mode) without BatchNorm: every branch conv + BN
+    pair becomes one conv with a bias (``torch.nn.utils.fuse_conv_bn_weights``).
+
+    SPEC 2: the authors train the VSN with BN in the pool1..pool4 branches first, then drop
+    BN and continue; folding it in keeps what that first stage learned, exactly.
+    Returns a new network; ``vsn`` is unchanged. A network without BN is returned copied.
+    """
+    from dataclasses import replace
+
+    from torch.nn.utils import fuse_conv_bn_weights
+
+    out = ViewSynthesisNet(replace(vsn.cfg, batchnorm=False)).to(next(vsn.parameters()).device)
+    state = {k: v for k, v in vsn.state_dict().items() if not k.startswith("branches.")}
+    for i, (src, dst) in enumerate(zip(vsn.branches, out.branches, strict=True)):
+        for j, (layer, _) in enumerate(zip(src, dst, strict=True)):
+            conv = layer[0]
+            bn = layer[1] if isinstance(layer[1], nn.BatchNorm2d) else None
+            if bn is None:
+                weight, bias = conv.weight, conv.bias
+            else:
+                weight, bias = fuse_conv_bn_weights(conv.weight, conv.bias, bn.running_mean, bn.running_var,
+                                                    bn.eps, bn.weight, bn.bias)
+            state[f"branches.{i}.{j}.0.weight"] = weight.detach().clone()
+            state[f"branches.{i}.{j}.0.bias"] = bias.detach().clone()
+    out.load_state_dict(state)
+    return out

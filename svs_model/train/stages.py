@@ -68,6 +68,7 @@ class StageRun:
     smn_from: str | None = None
     num_workers: int | None = None
     progress: bool = True
+    batchnorm: bool = False  # vsn stage: the authors' first VSN stage, BN in the branches
 
 
 # ----------------------------------------------------------------------------- step functions
@@ -202,6 +203,10 @@ def run_stage(run: StageRun, info: DistInfo | None = None) -> Path:
     """Train one stage and write its checkpoint; returns the checkpoint folder."""
     r = run.recipe
     cfg = get_preset(run.preset)
+    if run.batchnorm:
+        if r.stage != "vsn":
+            raise SVSError("--batchnorm applies to the vsn stage only")
+        cfg = replace(cfg, vsn=replace(cfg.vsn, batchnorm=True))
     ensure_writable_dir(run.out_dir)
     if run.resume and not (run.out_dir / "last").is_dir() and not (run.out_dir / ".last.old").is_dir():
         raise SVSError(f"--resume: no training state in {run.out_dir / 'last'} (run without --resume to start)")
