@@ -257,6 +257,14 @@ def test_override_keeps_schedule_in_absolute_steps_and_validates():
         override(s, steps=0)
     with pytest.raises(SVSError, match="unknown --data"):
         override(s, data="imagenet")
+    # the authors' BN stage: Adam at 2e-4 in place of the paper VSN stage's SGD, same schedule
+    paper_vsn = get_recipe("paper").stage("vsn")
+    bn = override(paper_vsn, optimizer="adam", lr=2e-4)
+    assert bn.optimizer.name == "adam" and bn.optimizer.lr == 2e-4
+    assert bn.optimizer.milestones == paper_vsn.optimizer.milestones == (80_000,)
+    assert override(paper_vsn, optimizer="adam").optimizer.lr == paper_vsn.optimizer.lr
+    with pytest.raises(SVSError, match="unknown --optimizer"):
+        override(s, optimizer="lbfgs")
 
 
 # ----------------------------------------------------------------------------- datasets
@@ -414,9 +422,11 @@ def test_batchnorm_vsn_stage_continues_without_bn_folded(tmp_path, fake_synth):
 
     common = ["--preset", "tiny", "--steps", "2", "--batch-size", "2", "--num-scenes", "4", "--device", "cpu",
               "--workers", "0", "--no-progress"]
-    _invoke(["train", "vsn", "--batchnorm", "--out", str(tmp_path / "bn"), *common])
+    _invoke(["train", "vsn", "--batchnorm", "--optimizer", "sgd", "--lr", "2e-4", "--out", str(tmp_path / "bn"),
+             *common])
     bn_model, bn_info = load_checkpoint(tmp_path / "bn" / "tiny-vsn")
     assert bn_info["config"]["vsn"]["batchnorm"] is True
+    assert bn_info["recipe"]["optimizer"]["name"] == "sgd" and bn_info["recipe"]["optimizer"]["lr"] == 2e-4
     assert any(isinstance(m, torch.nn.BatchNorm2d) for m in bn_model.modules())
 
     plain = SVSNet(get_preset("tiny")).eval()

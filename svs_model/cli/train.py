@@ -24,6 +24,8 @@ def train(
     steps: Annotated[int | None, typer.Option("--steps", help="optimiser steps (default: the recipe's)")] = None,
     batch_size: Annotated[int | None, typer.Option("--batch-size", help="samples per step and process")] = None,
     lr: Annotated[float | None, typer.Option("--lr", help="base learning rate")] = None,
+    optimizer: Annotated[str | None, typer.Option("--optimizer", help="sgd or adam (default: the recipe's; "
+                                                   "the schedule is kept)")] = None,
     vsn_from: Annotated[str | None, typer.Option("--vsn-from", help="checkpoint whose VSN initialises this run (e2e)")] = None,
     smn_from: Annotated[str | None, typer.Option("--smn-from", help="checkpoint whose SMN initialises this run (smn finetune, e2e)")] = None,
     resume: Annotated[bool, typer.Option("--resume", help="continue from OUT/last exactly where it stopped")] = False,
@@ -56,14 +58,15 @@ def train(
         raise SVSError(f"{root}: --root folder not found")
     recipe = get_recipe(preset)
     if stage == "recipe":
-        if data is not None or vsn_from or smn_from or batchnorm:
-            raise SVSError("train recipe sets --data, --vsn-from, --smn-from and the VSN's BatchNorm per "
-                           "stage; drop them")
+        if data is not None or vsn_from or smn_from or batchnorm or optimizer:
+            raise SVSError("train recipe sets --data, --vsn-from, --smn-from, --optimizer and the VSN's "
+                           "BatchNorm per stage; drop them")
         run_recipe(preset, out, root=root, seed=seed, resume=resume, device=device, amp=amp,
                    rerun_path=rerun, steps=steps, batch_size=batch_size, lr=lr, num_scenes=num_scenes,
                    num_workers=workers, progress=progress)
         return
-    stage_recipe = override(recipe.stage(stage, data), steps=steps, batch_size=batch_size, lr=lr, data=data)
+    stage_recipe = override(recipe.stage(stage, data), steps=steps, batch_size=batch_size, lr=lr, data=data,
+                            optimizer=optimizer)
     if num_scenes is not None:
         stage_recipe = replace(stage_recipe, num_scenes=num_scenes)
     run = StageRun(recipe=stage_recipe, preset=preset, out_dir=out, checkpoint_dir=out / f"{preset}-{stage}",

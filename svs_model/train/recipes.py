@@ -150,9 +150,13 @@ def get_recipe(preset: str) -> Recipe:
     return RECIPES[preset]
 
 
+OPTIMIZERS = ("sgd", "adam")
+
+
 def override(stage: StageRecipe, steps: int | None = None, batch_size: int | None = None,
-             lr: float | None = None, data: str | None = None) -> StageRecipe:
-    """The stage with the CLI's overrides applied (None keeps the recipe's value)."""
+             lr: float | None = None, data: str | None = None, optimizer: str | None = None) -> StageRecipe:
+    """The stage with the CLI's overrides applied (None keeps the recipe's value). A new
+    ``optimizer`` keeps the schedule (milestones, warm-up) and the weight decay."""
     if steps is not None and steps < 1:
         raise SVSError(f"--steps must be >= 1, got {steps}")
     if batch_size is not None and batch_size < 1:
@@ -161,8 +165,12 @@ def override(stage: StageRecipe, steps: int | None = None, batch_size: int | Non
         raise SVSError(f"--lr must be > 0, got {lr}")
     if data is not None and data not in DATA_CHOICES:
         raise SVSError(f"unknown --data {data!r}; choose one of {', '.join(DATA_CHOICES)}")
+    if optimizer is not None and optimizer not in OPTIMIZERS:
+        raise SVSError(f"unknown --optimizer {optimizer!r}; choose one of {', '.join(OPTIMIZERS)}")
+    opt = stage.optimizer if optimizer is None else replace(stage.optimizer, name=optimizer)
+    opt = opt if lr is None else replace(opt, lr=lr)
     # Milestones, warm-up and the DispNet curriculum stay in absolute steps, so a run cut
     # short with --steps k and resumed with --steps 2k replays a 2k-step run exactly.
-    return replace(stage, optimizer=stage.optimizer if lr is None else replace(stage.optimizer, lr=lr),
+    return replace(stage, optimizer=opt,
                    steps=steps or stage.steps, batch_size=batch_size or stage.batch_size,
                    data=data or stage.data, curriculum_steps=stage.curriculum_steps or stage.steps)
