@@ -89,10 +89,10 @@ PRESETS: dict[str, SVSConfig] = {
     # SPEC sections 2-3: 640x192 VSN with the fc top, D = 65; 1280x384 DispFullNet.
     "paper": SVSConfig(preset="paper"),
     # Trains on 2 CPU cores; 1.3x (bf16) to 1.7x (fp32) OpenCV SGBM's time per 640x192
-    # frame on 2 cores (benchmarks/bench_models.py): 320x96 VSN, D = 33 (the paper's 0.1 x width range), a
-    # conv top, 12-channel branches; the SMN at 640x192 with narrow channels (on CPU the
-    # full-resolution levels are memory-bound) and a correlation range that covers the
-    # VSN's range (16 px at 1/4 of 640) with margin.
+    # frame on 2 cores (benchmarks/bench_models.py): 320x96 VSN, D = 33 (the paper's
+    # 0.1 x width range), a conv top, 12-channel branches; the SMN at 640x192 with narrow
+    # channels (on CPU the full-resolution levels are memory-bound) and a correlation range
+    # that covers the VSN's range (16 px at 1/4 of 640) with margin.
     "tiny": SVSConfig(
         preset="tiny",
         vsn=VSNConfig(width=320, height=96, num_disparities=33, vgg_channels=(8, 16, 32, 48, 64),

@@ -92,7 +92,7 @@ class SVSPipeline:
         if self.precision not in PRECISIONS:
             raise SVSError(f"precision must be one of {', '.join(PRECISIONS)}, got {self.precision!r}")
         dtype = PRECISIONS[self.precision]
-        if self.model.smn.predict6.weight.dtype != dtype:
+        if self.model.smn.conv1[0].weight.dtype != dtype:  # the dtype the SMN runs in
             self.model = cast_network(copy.deepcopy(self.model), dtype)
 
     def predict(self, image_rgb_uint8: np.ndarray, right: np.ndarray | None = None,

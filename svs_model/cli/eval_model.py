@@ -67,7 +67,8 @@ def eval_model(
     typer.echo(ev.eval_markdown(label, scores, caps), nl=False)
     if json_out is not None:
         report = {"dataset": dataset, "root": None if root is None else str(root), "method": method,
-                  "checkpoint": ckpt_info, "precision": precision if pipeline is not None else None, "crop": crop, "caps": list(caps), **scores,
+                  "checkpoint": ckpt_info, "precision": precision if pipeline is not None else None,
+                  "crop": crop, "caps": list(caps), **scores,
                   "meta": {"seed": seed if dataset == "synth" and root is None else None,
                            "size_wh": list(size_wh) if dataset == "synth" and root is None else None,
                            "seconds": time.perf_counter() - t0}}

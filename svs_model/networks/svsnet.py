@@ -10,7 +10,7 @@ from torch import nn
 from svs_model.config import SVSConfig
 from svs_model.errors import SVSError
 from svs_model.networks.dispnet import SIZE_MULTIPLE, DispFullNet
-from svs_model.networks.layers import LearnedUpsample, check_image_tensor
+from svs_model.networks.layers import LearnedUpsample
 from svs_model.networks.vsn import ViewSynthesisNet
 
 # Which submodules each training stage owns (checkpoint "parts").
@@ -57,9 +57,7 @@ class SVSNet(nn.Module):
             raise SVSError(f"SMN inputs differ in size: {w}x{h} and "
                            f"{right_smn01.shape[-1]}x{right_smn01.shape[-2]}")
         pad_h, pad_w = -h % SIZE_MULTIPLE, -w % SIZE_MULTIPLE
-        if pad_h or pad_w:
-            check_image_tensor(left_smn01, "SMN left input")  # before padding, which needs floats
-            check_image_tensor(right_smn01, "SMN right input")
+        if pad_h or pad_w:  # the SMN checks dtype and NaN after this; padding keeps both
             left_smn01 = F.pad(left_smn01, (0, pad_w, 0, pad_h), mode="replicate")
             right_smn01 = F.pad(right_smn01, (0, pad_w, 0, pad_h), mode="replicate")
         pyramid = self.smn(left_smn01, right_smn01)

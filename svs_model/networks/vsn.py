@@ -146,8 +146,8 @@ def fold_batchnorm(vsn: ViewSynthesisNet) -> ViewSynthesisNet:
 
     out = ViewSynthesisNet(replace(vsn.cfg, batchnorm=False)).to(next(vsn.parameters()).device)
     state = {k: v for k, v in vsn.state_dict().items() if not k.startswith("branches.")}
-    for i, (src, dst) in enumerate(zip(vsn.branches, out.branches, strict=True)):
-        for j, (layer, _) in enumerate(zip(src, dst, strict=True)):
+    for i, src in enumerate(vsn.branches):
+        for j, layer in enumerate(src):
             conv = layer[0]
             bn = layer[1] if isinstance(layer[1], nn.BatchNorm2d) else None
             if bn is None:

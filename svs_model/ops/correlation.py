@@ -203,7 +203,7 @@ def correlation1d(
     _check_inputs(left, right, max_displacement)
     d_min = -max_displacement if symmetric else 0
     num_disp = max_displacement - d_min + 1
-    width = int(left.shape[-1])
+    width = left.shape[-1]
     if tile is None:
         tile = default_tile(width, num_disp)
     elif not isinstance(tile, int) or tile < 1:
