@@ -14,6 +14,8 @@ $(STAMP): pyproject.toml
 		 (apt-get update -qq >/dev/null 2>&1 && apt-get install -y -qq libusb-1.0-0 >/dev/null)); fi
 	@test -x $(BIN)/python || $(PY) -m venv $(VENV)
 	$(BIN)/python -m pip install -q --upgrade pip
+	@# the CPU wheel of torch 2.13.0 (on this machine's disk); a bare range would pull a 7 GB CUDA build
+	$(BIN)/python -c 'import torch' 2>/dev/null || $(BIN)/python -m pip install -q 'torch==2.13.0'
 	$(BIN)/python -m pip install -q -e '.[test]'
 	@touch $(STAMP)
 

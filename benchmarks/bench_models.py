@@ -150,7 +150,7 @@ def opencv_rows(width: int, height: int) -> dict[str, Callable[[], object]]:
 def full_frame_rows(width: int, height: int) -> dict[str, Callable[[], object]]:
     """The baselines as `svs eval` runs them on the frame the pipeline itself is given
     (numDisparities scaled with the width: 160 at 1242)."""
-    from svs_model.stereo_baselines import opencv_disparity
+    from svs_model.eval.baselines import opencv_disparity
 
     left, right = textured_pair(width, height)
     return {f"svs eval's {m.upper()} on the {width}x{height} frame": (lambda m=m: opencv_disparity(left, right, m))

@@ -20,7 +20,7 @@ import time  # noqa: E402
 
 import cv2  # noqa: E402
 
-from svs_model.data.synth import SynthOptions, render_scene  # noqa: E402
+from svs_model.synth.scene import SynthOptions, render_scene  # noqa: E402
 
 
 def median_ms(width: int, height: int, mode: str, options: SynthOptions,

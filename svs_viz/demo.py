@@ -32,7 +32,7 @@ class DemoOutputs:
 
 def demo_frames(scenes=DEMO_SCENES, size_wh: tuple[int, int] = DEMO_SIZE_WH) -> list[Frame]:
     """Render the demo scenes (left, true right, GT disparity, camera)."""
-    from svs_model.data.synth import render_scene
+    from svs_model.synth.scene import render_scene
 
     frames = []
     for seed, mode in scenes:

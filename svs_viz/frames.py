@@ -277,7 +277,7 @@ def open_pipeline(checkpoint: str | None):
 def sgbm_disparity(left: np.ndarray, right: np.ndarray) -> np.ndarray | None:
     """OpenCV SGBM disparity (< 0 = no estimate) when the baselines module is installed."""
     try:
-        from svs_model.stereo_baselines import opencv_disparity
+        from svs_model.eval.baselines import opencv_disparity
     except ModuleNotFoundError:
         return None
     return opencv_disparity(left, right, method="sgbm")

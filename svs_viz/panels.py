@@ -8,7 +8,7 @@ from __future__ import annotations
 import numpy as np
 
 from svs_model.colormaps import colorize_disparity, colorize_scalar
-from svs_model.metrics import disp_error_image
+from svs_model.eval.metrics import disp_error_image
 
 WINNER_RGB = (255, 0, 255)  # magenta: where argmax_d P == the selected channel
 NEAREST_DEPTH_M = 2.0       # bright end of the fixed depth colour scale

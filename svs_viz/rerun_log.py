@@ -90,7 +90,8 @@ def _pinhole(camera):
 
 def frame_metrics(result: FrameResult, depth_cap_m: float) -> dict[str, dict[str, float]]:
     """D1-all (%) and AbsRel of every predicted method against the GT: name -> method -> value."""
-    from svs_model.metrics import d1_all, depth_metrics
+    from svs_model.eval.depth_protocol import depth_metrics
+    from svs_model.eval.metrics import d1_all
 
     if GROUND_TRUTH not in result.disparities:
         return {}

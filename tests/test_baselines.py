@@ -7,9 +7,9 @@ import numpy as np
 import pytest
 
 from svs_model.errors import SVSError
-from svs_model.evaluate_stereo import evaluate_stereo_frames
+from svs_model.eval.baselines import default_num_disparities, opencv_disparity
+from svs_model.eval.stereo_protocol import evaluate_stereo_frames
 from svs_model.io_utils import read_image_rgb, read_kitti_disparity
-from svs_model.stereo_baselines import default_num_disparities, opencv_disparity
 
 TRUE_DISPARITY_PX = 12
 

@@ -13,8 +13,8 @@ import pytest
 from typer.testing import CliRunner
 
 from svs_model.cli.main import app
-from svs_model.evaluate_depth import evaluate_depth_frames
-from svs_model.evaluate_stereo import evaluate_stereo_frames
+from svs_model.eval.depth_protocol import evaluate_depth_frames
+from svs_model.eval.stereo_protocol import evaluate_stereo_frames
 from svs_model.io_utils import write_kitti_disparity
 
 SVS = Path(sys.executable).with_name("svs")
@@ -190,8 +190,8 @@ def test_eval_stereo_bad_input_exit_2(tmp_path, stereo_frames):
 
 
 def test_eval_stereo_real_kitti2015_sgbm(tmp_path, real_data):
+    from svs_model.eval.baselines import opencv_disparity
     from svs_model.io_utils import read_image_rgb
-    from svs_model.stereo_baselines import opencv_disparity
 
     frame = real_data / "kitti2015" / "000000_10"
     if not frame.is_dir():

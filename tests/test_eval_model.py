@@ -37,7 +37,7 @@ def ckpts(tmp_path_factory) -> Path:
 
 @pytest.fixture(scope="module")
 def synth_kitti2015(tmp_path_factory) -> Path:
-    from svs_model.data.synth import write_dataset
+    from svs_model.synth.write import write_dataset
 
     out = tmp_path_factory.mktemp("synth2015")
     write_dataset(out, num=2, seed=10_000_100, size_wh=(320, 96), layout="kitti2015")
@@ -54,8 +54,8 @@ def test_eval_kitti2015_svs_matches_direct_metrics(ckpts, synth_kitti2015, tmp_p
     """JSON of ``svs eval --method svs`` == the metrics helper run by hand on the
     pipeline's predictions (depth via the sample camera, D1 via the devkit protocol)."""
     from svs_model.data.kitti_stereo import KittiStereoDataset
-    from svs_model.evaluate_depth import evaluate_depth_frames
-    from svs_model.evaluate_stereo import evaluate_stereo_frames
+    from svs_model.eval.depth_protocol import evaluate_depth_frames
+    from svs_model.eval.stereo_protocol import evaluate_stereo_frames
     from svs_model.geometry import disparity_to_depth
     from svs_model.pipeline import load_pipeline
 
@@ -90,9 +90,9 @@ def test_eval_kitti_raw_velodyne_matches_direct(ckpts, tmp_path):
     """KITTI raw layout (``svs synth`` kitti-raw): depth GT from the Velodyne scan, the
     drive's calibration; equal to evaluate_depth_frames on the same predictions."""
     from svs_model.data.kitti_raw import KittiRawDataset
-    from svs_model.data.synth import write_dataset
-    from svs_model.evaluate_depth import evaluate_depth_frames
+    from svs_model.eval.depth_protocol import evaluate_depth_frames
     from svs_model.pipeline import load_pipeline
+    from svs_model.synth.write import write_dataset
 
     root = tmp_path / "raw"
     write_dataset(root, num=2, seed=10_000_200, size_wh=(320, 96), layout="kitti-raw")
@@ -158,8 +158,8 @@ def test_opencv_baselines_low_d1_on_easy_pair(method, tmp_path):
 def test_eval_real_kitti2015_sgbm(real_data, tmp_path):
     """SGBM on the real KITTI 2015 frame: the devkit protocol by hand gives the same D1."""
     from svs_model.data.kitti_stereo import KittiStereoDataset
-    from svs_model.evaluate_stereo import evaluate_stereo_frames
-    from svs_model.stereo_baselines import opencv_disparity
+    from svs_model.eval.baselines import opencv_disparity
+    from svs_model.eval.stereo_protocol import evaluate_stereo_frames
 
     root = real_data / "kitti2015"
     out = tmp_path / "k.json"
@@ -190,7 +190,8 @@ def test_eval_synth_render_cli(ckpts, tmp_path):
 
 
 def test_precision_names_agree():
-    from svs_model import evaluation, pipeline
+    from svs_model import pipeline
+    from svs_model.eval import runner as evaluation
 
     assert tuple(pipeline.PRECISIONS) == evaluation.PRECISIONS
 

@@ -9,9 +9,8 @@ import pytest
 
 from svs_model.colormaps import colorize_depth, colorize_disparity, colorize_scalar
 from svs_model.errors import SVSError
-from svs_model.evaluate_depth import CAPS, crop_mask, depth_metrics, evaluate_depth_frames
-from svs_model.evaluate_stereo import evaluate_stereo_frames, interpolate_background
-from svs_model.metrics import (
+from svs_model.eval.depth_protocol import CAPS, crop_mask, depth_metrics, evaluate_depth_frames
+from svs_model.eval.metrics import (
     KITTI_ERROR_LUT,
     d1_counts,
     d1_from_counts,
@@ -20,6 +19,7 @@ from svs_model.metrics import (
     epe,
     psnr,
 )
+from svs_model.eval.stereo_protocol import evaluate_stereo_frames, interpolate_background
 
 # ------------------------------------------------------------------ depth errors
 
@@ -380,7 +380,7 @@ def test_colorize_depth_and_scalar():
 
 
 def test_depth_resize_samples_pixel_centres_like_the_disparity_resize():
-    from svs_model.evaluate_depth import resize_depth_nearest
+    from svs_model.eval.depth_protocol import resize_depth_nearest
     from svs_model.geometry import resize_disparity
 
     src = np.arange(1, 16, dtype=np.float32).reshape(3, 5)

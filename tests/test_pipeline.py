@@ -176,7 +176,7 @@ def test_bf16_precision_stays_close_to_fp32(pipe, image):
 
 def test_shipped_bf16_pipeline_matches_fp32_on_a_synth_frame():
     from svs_model.checkpoint import SHIPPED_DIR
-    from svs_model.data.synth import render_scene
+    from svs_model.synth.scene import render_scene
 
     if not (SHIPPED_DIR / "tiny-e2e" / "config.json").is_file():
         pytest.skip("no shipped tiny-e2e checkpoint")

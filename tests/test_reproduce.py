@@ -121,9 +121,9 @@ def test_rows_agree_with_svs_eval(run, ckpts, tmp_path):
 
 def test_figure_panel_error_map_is_blue_for_perfect_disparity():
     """A panel of the GT disparity itself: its error quadrant is all 'correct' blue."""
-    from svs_model.data.synth import render_scene, scene_to_sample
-    from svs_model.evaluation import FramePrediction
-    from svs_model.reproduce import figure_panel
+    from svs_model.eval.reproduce import figure_panel
+    from svs_model.eval.runner import FramePrediction
+    from svs_model.synth.scene import render_scene, scene_to_sample
 
     s = scene_to_sample(render_scene(SEED, width=320, height=96))
     panel = figure_panel(s, FramePrediction(s.disparity_px), s.disparity_px, None, "gt")

@@ -14,16 +14,17 @@ import pytest
 from scipy.ndimage import map_coordinates
 
 from svs_model.camera import KITTI_BASELINE_M, KITTI_FX
-from svs_model.data.synth import SynthOptions, render_scene, scene_to_sample, write_dataset
-from svs_model.data.synth_writer import (
+from svs_model.errors import SVSError
+from svs_model.io_utils import read_image_rgb, read_kitti_disparity, read_pfm
+from svs_model.synth.scene import SynthOptions, render_scene, scene_to_sample
+from svs_model.synth.write import (
     RAW_DATE,
     RAW_DRIVE,
     SPLIT_FILE,
     kitti_calibration,
     scene_seed,
+    write_dataset,
 )
-from svs_model.errors import SVSError
-from svs_model.io_utils import read_image_rgb, read_kitti_disparity, read_pfm
 
 W, H = 320, 96
 EXACT = SynthOptions.exact()

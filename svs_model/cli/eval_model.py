@@ -34,22 +34,24 @@ def eval_model(
     """Evaluate a method on a dataset: the seven depth metrics per cap and D1 / EPE."""
     import time
 
-    from svs_model import evaluation as ev
+    from svs_model.cli import options
+    from svs_model.eval import report
+    from svs_model.eval import runner as ev
 
     t0 = time.perf_counter()
-    ev.check_choice(dataset, ev.DATASETS, "--dataset")
-    ev.check_choice(method, ev.METHODS, "--method")
-    ev.check_choice(crop, ev.CROPS, "--crop")
-    ev.check_choice(precision, ev.PRECISIONS, "--precision")
-    caps = ev.check_caps(cap)
-    size_wh = ev.parse_size(size)
-    ev.check_test_seed(seed)
+    options.check_choice(dataset, ev.DATASETS, "--dataset")
+    options.check_choice(method, ev.METHODS, "--method")
+    options.check_choice(crop, ev.CROPS, "--crop")
+    options.check_choice(precision, ev.PRECISIONS, "--precision")
+    caps = options.check_caps(cap)
+    size_wh = options.parse_size(size)
+    options.check_test_seed(seed)
     if batch_size < 1:
         from svs_model.errors import SVSError
 
         raise SVSError(f"--batch-size: need at least 1, got {batch_size}")
     if json_out is not None:
-        ev.check_writable_file(json_out, "--json")
+        options.check_writable_file(json_out, "--json")
     data = ev.open_dataset(dataset, root, num=num, seed=seed, size_wh=size_wh, split=split)
 
     pipeline, ckpt_info = None, None
@@ -64,12 +66,12 @@ def eval_model(
     scores = ev.evaluate(data, method, pipeline, caps=caps, crop=crop,
                          depth=dataset in ev.DEPTH_DATASETS, batch_size=batch_size, progress=f"eval {method}")
     label = method if checkpoint is None or method in ev.OPENCV_METHODS else f"{method} ({checkpoint})"
-    typer.echo(ev.eval_markdown(label, scores, caps), nl=False)
+    typer.echo(report.eval_markdown(label, scores, caps), nl=False)
     if json_out is not None:
-        report = {"dataset": dataset, "root": None if root is None else str(root), "method": method,
+        result = {"dataset": dataset, "root": None if root is None else str(root), "method": method,
                   "checkpoint": ckpt_info, "precision": precision if pipeline is not None else None,
                   "crop": crop, "caps": list(caps), **scores,
                   "meta": {"seed": seed if dataset == "synth" and root is None else None,
                            "size_wh": list(size_wh) if dataset == "synth" and root is None else None,
                            "seconds": time.perf_counter() - t0}}
-        ev.write_json(json_out, report)
+        report.write_json(json_out, result)

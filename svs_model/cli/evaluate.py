@@ -1,5 +1,5 @@
 """``svs eval-depth`` and ``svs eval-stereo``: score saved predictions against ground truth
-with the protocols of ``svs_model.evaluate_depth`` / ``svs_model.evaluate_stereo``."""
+with the protocols of ``svs_model.eval.depth_protocol`` / ``svs_model.eval.stereo_protocol``."""
 
 from __future__ import annotations
 
@@ -61,7 +61,7 @@ def eval_depth(
     json_out: Annotated[Path | None, typer.Option("--json", help="also write the metrics here")] = None,
 ) -> None:
     """KITTI depth metrics (per image, then the mean), SPEC section 5."""
-    from svs_model.evaluate_depth import CAPS, CROPS, evaluate_depth_frames
+    from svs_model.eval.depth_protocol import CAPS, CROPS, evaluate_depth_frames
 
     if cap not in CAPS:
         raise SVSError(f"--cap: expected 80 or 50, got {cap}")
@@ -87,7 +87,7 @@ def eval_stereo(
     json_out: Annotated[Path | None, typer.Option("--json", help="also write the metrics here")] = None,
 ) -> None:
     """KITTI stereo D1 (percent, pixel-weighted over the set) and EPE, SPEC section 5."""
-    from svs_model.evaluate_stereo import (
+    from svs_model.eval.stereo_protocol import (
         evaluate_stereo_frames,
         load_kitti_gt_folder,
         load_prediction_folder,

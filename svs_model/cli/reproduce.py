@@ -25,10 +25,14 @@ def reproduce(
     device: Annotated[str, typer.Option(help="torch device.")] = "cpu",
 ) -> None:
     """Render N test scenes and print the analogues of the paper's Tables 1-4."""
-    from svs_model import evaluation as ev
-    from svs_model.reproduce import reproduce as run_reproduce
+    from svs_model.cli import options
+    from svs_model.eval.reproduce import reproduce as run_reproduce
+    from svs_model.eval.runner import CROPS
 
-    _, markdown = run_reproduce(Path(out), num=num, seed=seed, size_wh=ev.parse_size(size),
+    options.check_test_seed(seed)
+    options.check_choice(crop, CROPS, "--crop")
+    options.check_writable_dir(Path(out), "--out")
+    _, markdown = run_reproduce(Path(out), num=num, seed=seed, size_wh=options.parse_size(size),
                                 checkpoints=checkpoints, real_data=real_data, use_real=not no_real,
                                 preset=preset, crop=crop, batch_size=batch_size,
                                 figure_scenes=max(0, figures), device=device)

@@ -33,7 +33,8 @@ def synth(
         "--clean", help="Turn every camera imperfection off (noise, gain, blur, low texture, reflections).")] = False,
 ) -> None:
     """Render procedural stereo scenes with exact depth, disparity, occlusion and LiDAR."""
-    from svs_model.data.synth import SynthOptions, write_dataset
+    from svs_model.synth.scene import SynthOptions
+    from svs_model.synth.write import write_dataset
 
     size_wh = parse_size(size) if size is not None else None
     options = SynthOptions.exact() if clean else SynthOptions()

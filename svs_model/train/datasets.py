@@ -37,9 +37,9 @@ from svs_model.data.augment import (
     vsn_augment,
 )
 from svs_model.data.sample import StereoSample
-from svs_model.data.synth import TEST_SEED_OFFSET, VAL_SEED_OFFSET  # noqa: F401  (re-exported)
 from svs_model.errors import SVSError
 from svs_model.io_utils import atomic_path
+from svs_model.synth.scene import TEST_SEED_OFFSET, VAL_SEED_OFFSET  # noqa: F401  (re-exported)
 
 SYNTH_MODES = {"synth-driving": "driving", "synth-flying": "flying"}
 SPARSE_DATA = ("kitti-raw", "kitti2015")
@@ -82,7 +82,7 @@ def _camera_from_array(a: np.ndarray) -> Camera:
 
 def render_sample(mode: str, seed: int, size_wh: tuple[int, int]) -> StereoSample:
     """One SVS-Synth scene as a StereoSample (dense disparity; the sky is invalid)."""
-    from svs_model.data.synth import SynthOptions, render_scene, scene_to_sample
+    from svs_model.synth.scene import SynthOptions, render_scene, scene_to_sample
 
     # No Velodyne sweep: training uses the dense disparity.
     scene = render_scene(seed, width=size_wh[0], height=size_wh[1], mode=mode, options=SynthOptions(lidar=False))

@@ -136,7 +136,7 @@ def make_sample_fn(stage: str):
 
 
 def _stereo_counts(pred_px: torch.Tensor, batch: dict, sparse: bool) -> dict:
-    from svs_model.metrics import d1_counts
+    from svs_model.eval.metrics import d1_counts
 
     gt = batch["disparity"][0, 0].numpy()
     valid = batch["valid"][0, 0].numpy() & ((gt >= 1.0) if sparse else True)
@@ -148,7 +148,7 @@ def _stereo_counts(pred_px: torch.Tensor, batch: dict, sparse: bool) -> dict:
 
 def evaluate_stage(stage: str, model: nn.Module, val_set, device: torch.device, sparse: bool) -> dict:
     """Held-out metrics: VSN PSNR (dB); SMN / e2e EPE (px) and D1-all (%) at the SMN size."""
-    from svs_model.metrics import d1_from_counts, psnr, sum_counts
+    from svs_model.eval.metrics import d1_from_counts, psnr, sum_counts
 
     psnrs, counts = [], []
     with eval_mode(model):

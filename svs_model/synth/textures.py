@@ -14,7 +14,7 @@ from functools import lru_cache
 
 import numpy as np
 
-from svs_model.data.synth_world import Material, World
+from svs_model.synth.world import Material, World
 
 F32 = np.float32
 

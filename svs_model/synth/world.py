@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from svs_model.camera import Camera
-from svs_model.data.synth_raycast import Box, Cylinder, Plane, Sphere
+from svs_model.synth.raycast import Box, Cylinder, Plane, Sphere
 
 GROUND_MAX_DEPTH_M = 1000.0  # the road ends here; beyond is sky
 

@@ -7,8 +7,6 @@ scored for several tables at once (``svs reproduce``)."""
 
 from __future__ import annotations
 
-import math
-import re
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -17,9 +15,9 @@ import numpy as np
 
 from svs_model.camera import Camera
 from svs_model.data.sample import StereoSample
-from svs_model.data.synth import TEST_SEED_OFFSET as TEST_SEED_BASE
 from svs_model.errors import SVSError
-from svs_model.evaluate_depth import CAPS
+from svs_model.eval.depth_protocol import CAPS
+from svs_model.synth.scene import TEST_SEED_OFFSET as TEST_SEED_BASE
 
 METHODS = ("svs", "prob_disp", "stereo_gt_right", "bm", "sgbm")
 NETWORK_METHODS = ("svs", "prob_disp", "stereo_gt_right")
@@ -33,39 +31,6 @@ STEREO_KEYS = ("d1_bg", "d1_fg", "d1_all", "epe")
 CROPS = ("garg", "eigen", "none")
 PRECISIONS = ("fp32", "bf16")  # svs_model.pipeline.PRECISIONS, without importing torch here
 DEFAULT_SIZE_WH = (1242, 375)
-
-
-# ---------------------------------------------------------------------------------------
-# Small parsers shared by the CLIs
-# ---------------------------------------------------------------------------------------
-
-def parse_size(text: str, option: str = "--size") -> tuple[int, int]:
-    """``"1242x375"`` -> (1242, 375)."""
-    m = re.fullmatch(r"\s*(\d+)\s*[xX]\s*(\d+)\s*", text or "")
-    if not m or int(m.group(1)) < 32 or int(m.group(2)) < 32:
-        raise SVSError(f"{option}: expected WIDTHxHEIGHT with both >= 32 (e.g. 1242x375), got {text!r}")
-    return int(m.group(1)), int(m.group(2))
-
-
-def check_choice(value: str, choices: Sequence[str], option: str) -> str:
-    if value not in choices:
-        raise SVSError(f"{option}: unknown value {value!r}; choose one of {', '.join(choices)}")
-    return value
-
-
-def check_test_seed(seed: int, option: str = "--seed") -> int:
-    if seed < TEST_SEED_BASE:
-        raise SVSError(f"{option}: {seed} is a training seed; test scenes use seeds >= {TEST_SEED_BASE}")
-    return seed
-
-
-def check_caps(cap: int | None) -> tuple[int, ...]:
-    """``--cap`` value -> the caps to report (both when not given)."""
-    if cap is None:
-        return tuple(CAPS)
-    if cap not in CAPS:
-        raise SVSError(f"--cap: expected 80 or 50, got {cap}")
-    return (cap,)
 
 
 # ---------------------------------------------------------------------------------------
@@ -90,7 +55,7 @@ class SynthTestScenes:
         return self.num
 
     def __getitem__(self, i: int) -> StereoSample:
-        from svs_model.data.synth import SynthOptions, render_scene, scene_to_sample
+        from svs_model.synth.scene import SynthOptions, render_scene, scene_to_sample
 
         if not 0 <= i < self.num:
             raise IndexError(i)
@@ -151,7 +116,8 @@ def open_dataset(name: str, root: Path | None, num: int | None = None, seed: int
     ``synth`` without a root renders ``num`` (default 40) fresh test scenes; with a root it
     reads any layout ``svs synth`` writes. The other names read their real-data layouts.
     """
-    check_choice(name, DATASETS, "--dataset")
+    if name not in DATASETS:
+        raise SVSError(f"--dataset: unknown value {name!r}; choose one of {', '.join(DATASETS)}")
     if name == "synth" and root is None:
         return SynthTestScenes(40 if num is None else num, seed=seed, size_wh=size_wh)
     if root is None:
@@ -223,8 +189,8 @@ def predict_opencv(sample: StereoSample, method: str) -> FramePrediction:
     submission (``interpolate_background``); ``est_valid`` keeps where it had estimates."""
     import time
 
-    from svs_model.evaluate_stereo import interpolate_background
-    from svs_model.stereo_baselines import opencv_disparity
+    from svs_model.eval.baselines import opencv_disparity
+    from svs_model.eval.stereo_protocol import interpolate_background
 
     t0 = time.perf_counter()
     raw = np.asarray(opencv_disparity(sample.left, require_right(sample, method), method=method), np.float32)
@@ -333,7 +299,7 @@ def predicted_depth_m(disparity_px: np.ndarray, camera: Camera) -> np.ndarray:
 
 def frame_depth_metrics(gt_m: np.ndarray, pred_m: np.ndarray, cap: int, crop: str | None) -> dict | None:
     """The seven metrics of one frame at ``cap`` (None when no GT pixel lies in range)."""
-    from svs_model.metrics import depth_metrics
+    from svs_model.eval.depth_protocol import depth_metrics
 
     min_d, max_d = CAPS[cap]
     if not ((gt_m > min_d) & (gt_m < max_d)).any():
@@ -369,7 +335,7 @@ class ScoreAccumulator:
 
     def add(self, sample: StereoSample, frame: FramePrediction) -> None:
         """Score ``frame.disparity_px`` ((H, W), pixels of the original image)."""
-        from svs_model.metrics import d1_counts
+        from svs_model.eval.metrics import d1_counts
 
         disp = frame.disparity_px
         if disp.shape != sample.left.shape[:2]:
@@ -403,7 +369,7 @@ class ScoreAccumulator:
     def stereo_result(self) -> dict:
         """d1_bg, d1_fg, d1_all (%), epe (px), n_pixels, density (% of GT pixels with a real
         estimate); None where not measurable (d1_bg / d1_fg need object maps)."""
-        from svs_model.metrics import d1_from_counts, sum_counts
+        from svs_model.eval.metrics import d1_from_counts, sum_counts
 
         if not self.counts:
             return {**dict.fromkeys(STEREO_KEYS), "n_pixels": 0, "density": None}
@@ -427,7 +393,7 @@ def right_view_psnr(synthetic_rgb: np.ndarray, real_rgb: np.ndarray) -> float:
     """PSNR in dB of two uint8 RGB views at the synthetic view's size (h, w)."""
     import cv2
 
-    from svs_model.metrics import psnr
+    from svs_model.eval.metrics import psnr
 
     h, w = synthetic_rgb.shape[:2]
     real = real_rgb if real_rgb.shape[:2] == (h, w) else cv2.resize(real_rgb, (w, h), interpolation=cv2.INTER_AREA)
@@ -456,7 +422,8 @@ def evaluate(dataset, method: str, pipeline=None, caps: Sequence[int] = (80, 50)
     when ``depth``, plus d1_bg / d1_fg / d1_all (%), epe (px), n_pixels and density, and
     ``psnr_db`` of the synthetic right view for ``svs`` / ``prob_disp``.
     """
-    check_choice(method, METHODS, "--method")
+    if method not in METHODS:
+        raise SVSError(f"--method: unknown value {method!r}; choose one of {', '.join(METHODS)}")
     acc = ScoreAccumulator(caps, crop, depth=depth, stereo=True)
     for batch in iterate_batches(dataset, batch_size, progress):
         for sample, frame in zip(batch, method_predictions(method, pipeline, batch), strict=True):
@@ -470,58 +437,6 @@ def evaluate(dataset, method: str, pipeline=None, caps: Sequence[int] = (80, 50)
     if acc.psnr_values:
         out["psnr_db"] = acc.psnr_result()
     return out
-
-
-# ---------------------------------------------------------------------------------------
-# Markdown in the paper's layout
-# ---------------------------------------------------------------------------------------
-
-DEPTH_HEADER = ("AbsRel", "SqRel", "RMSE", "RMSElog", "d<1.25", "d<1.25^2", "d<1.25^3")
-CAP_LABEL = {80: "0-80 m", 50: "1-50 m"}
-
-
-def fmt(value, digits: int = 3) -> str:
-    if value is None or (isinstance(value, float) and not math.isfinite(value)):
-        return "-"
-    return f"{value:.{digits}f}"
-
-
-def markdown_table(header: Sequence[str], rows: Sequence[Sequence[str]]) -> str:
-    lines = ["| " + " | ".join(header) + " |", "|" + "|".join("---" for _ in header) + "|"]
-    lines += ["| " + " | ".join(str(c) for c in row) + " |" for row in rows]
-    return "\n".join(lines)
-
-
-def depth_rows(label_cells: Sequence[str], scores: dict, caps: Sequence[int],
-               keys: Sequence[str] = DEPTH_KEYS) -> list[list[str]]:
-    """One row per cap: label cells, cap, then ``keys``."""
-    rows = []
-    for cap in caps:
-        m = scores.get(f"cap{cap}") or {}
-        rows.append([*label_cells, CAP_LABEL[cap], *(fmt(m.get(k)) for k in keys)])
-    return rows
-
-
-def stereo_row(label: str, scores: dict) -> list[str]:
-    """D1-bg, D1-fg, D1-all in % (2 decimals), EPE in px, density in %."""
-    return [label, fmt(scores.get("d1_bg"), 2), fmt(scores.get("d1_fg"), 2), fmt(scores.get("d1_all"), 2),
-            fmt(scores.get("epe"), 2), fmt(scores.get("density"), 1)]
-
-
-STEREO_HEADER = ("Method", "D1-bg", "D1-fg", "D1-all", "EPE", "density %")
-
-
-def eval_markdown(label: str, scores: dict, caps: Sequence[int]) -> str:
-    """``svs eval`` output: the depth table (both caps, the paper's Table 1 layout) and the
-    stereo row (the paper's KITTI 2015 table layout) when the dataset has disparity GT."""
-    parts = []
-    if any(f"cap{c}" in scores for c in caps):
-        parts.append(markdown_table(("Approach", "cap", *DEPTH_HEADER), depth_rows([label], scores, caps)))
-    if scores.get("n_pixels"):
-        parts.append(markdown_table(STEREO_HEADER, [stereo_row(label, scores)]))
-    if scores.get("psnr_db") is not None:
-        parts.append(f"VSN PSNR (synthetic vs real right view): {scores['psnr_db']:.2f} dB")
-    return "\n\n".join(parts) + "\n"
 
 
 # ---------------------------------------------------------------------------------------
@@ -571,69 +486,3 @@ def load_method_pipeline(method: str, checkpoint: str | None, vsn_from: str | No
                          precision=precision)
 
 
-# ---------------------------------------------------------------------------------------
-# Outputs
-# ---------------------------------------------------------------------------------------
-
-def check_writable_file(path: Path, option: str) -> Path:
-    """Fail early (before minutes of evaluation) when ``path`` cannot be written."""
-    import os
-
-    path = Path(path)
-    if path.is_dir():
-        raise SVSError(f"{path}: {option} names a folder, expected a file path")
-    parent = path.parent
-    while not parent.exists() and parent != parent.parent:
-        parent = parent.parent
-    if not parent.is_dir() or not os.access(parent, os.W_OK):
-        raise SVSError(f"{path.parent}: {option} folder is not writable")
-    return path
-
-
-def check_writable_dir(path: Path, option: str) -> Path:
-    """Fail early when the output folder ``path`` cannot be created or written."""
-    import os
-
-    path = Path(path)
-    if path.exists() and not path.is_dir():
-        raise SVSError(f"{path}: {option} exists and is not a folder")
-    probe = path
-    while not probe.exists() and probe != probe.parent:
-        probe = probe.parent
-    if not probe.is_dir() or not os.access(probe, os.W_OK):
-        raise SVSError(f"{path}: {option} folder is not writable")
-    return path
-
-
-def json_ready(obj):
-    """Floats that are NaN / inf become None so the JSON is standard."""
-    if isinstance(obj, dict):
-        return {str(k): json_ready(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [json_ready(v) for v in obj]
-    if isinstance(obj, (np.floating, float)):
-        v = float(obj)
-        return v if math.isfinite(v) else None
-    if isinstance(obj, np.integer):
-        return int(obj)
-    if isinstance(obj, Path):
-        return str(obj)
-    return obj
-
-
-def write_json(path: Path, obj: dict) -> None:
-    """Standard JSON (no NaN), written atomically."""
-    import json
-
-    from svs_model.io_utils import atomic_path
-
-    text = json.dumps(json_ready(obj), indent=2, sort_keys=False, allow_nan=False)
-    with atomic_path(path) as tmp:
-        tmp.write_text(text + "\n")
-
-
-def write_text(path: Path, text: str) -> None:
-    from svs_model.io_utils import atomic_path
-
-    with atomic_path(path) as tmp:
-        tmp.write_text(text)

@@ -26,7 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from svs_model.errors import SVSError
-from svs_model.metrics import d1_counts, d1_from_counts, sum_counts
+from svs_model.eval.metrics import d1_counts, d1_from_counts, sum_counts
 
 INVALID_DISPARITY = -1.0
 
@@ -102,7 +102,7 @@ def evaluate_stereo_frames(preds: Mapping[str, np.ndarray],
         are None unless every frame has an object map), epe (px), n_pixels (GT pixels),
         density (PERCENT of GT pixels with a real estimate).
     """
-    from svs_model.evaluate_depth import check_frame_ids
+    from svs_model.eval.depth_protocol import check_frame_ids
 
     check_frame_ids(preds, gts)
     per_frame = []

@@ -29,7 +29,7 @@ from collections.abc import Mapping
 import numpy as np
 
 from svs_model.errors import SVSError
-from svs_model.metrics import depth_errors
+from svs_model.eval.metrics import depth_errors
 
 CAPS: dict[int, tuple[float, float]] = {80: (1e-3, 80.0), 50: (1.0, 50.0)}
 

@@ -6,9 +6,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from svs_model.data.synth_raycast import LidarRays, cast
-from svs_model.data.synth_render import reflectance
-from svs_model.data.synth_world import World
+from svs_model.synth.raycast import LidarRays, cast
+from svs_model.synth.render import reflectance
+from svs_model.synth.world import World
 
 # HDL-64E: upper block +2 .. -8.33 deg in 1/3 deg, lower block -8.83 .. -24.8 deg.
 RING_ELEVATION_DEG = np.concatenate([np.linspace(2.0, -8.33, 32), np.linspace(-8.83, -24.8, 32)])

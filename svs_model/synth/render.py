@@ -6,9 +6,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from svs_model.data.synth_raycast import RayGrid
-from svs_model.data.synth_textures import ALBEDO, F32, Surface, fbm, pulse, value_noise
-from svs_model.data.synth_world import World
+from svs_model.synth.raycast import RayGrid
+from svs_model.synth.textures import ALBEDO, F32, Surface, fbm, pulse, value_noise
+from svs_model.synth.world import World
 
 
 def _unit(v: np.ndarray) -> np.ndarray:

@@ -1,7 +1,7 @@
 """Error measures for depth, disparity and synthesised views, as small pure functions.
 
 Depth metrics work on 1D arrays that are already masked (the protocol that builds the
-mask lives in ``svs_model.evaluate_depth``; ``depth_metrics`` is re-exported here).
+mask lives in ``svs_model.eval.depth_protocol``; ``depth_metrics`` is re-exported here).
 Disparity measures follow the KITTI 2015 devkit (``evaluate_scene_flow.cpp``,
 ``io_disp.h``): D1 counts a pixel as wrong when its error is > 3 px AND > 5 % of the
 ground truth. D1 values returned here are PERCENT (0..100), as on the KITTI leaderboard.
@@ -62,16 +62,6 @@ def depth_errors(gt_m: np.ndarray, pred_m: np.ndarray) -> dict[str, float]:
         "a2": float(np.mean(thresh < 1.25 ** 2)),
         "a3": float(np.mean(thresh < 1.25 ** 3)),
     }
-
-
-def __getattr__(name: str):
-    # depth_metrics is the per-image protocol; it lives beside the rest of the protocol
-    # in evaluate_depth (which imports this module), so load it lazily.
-    if name == "depth_metrics":
-        from svs_model.evaluate_depth import depth_metrics
-
-        return depth_metrics
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 # ---------------------------------------------------------------- disparity (pixels)

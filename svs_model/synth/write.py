@@ -24,9 +24,9 @@ import numpy as np
 from tqdm import tqdm
 
 from svs_model.camera import Camera
-from svs_model.data.synth import MODES, SynthOptions, SynthScene, render_scene
 from svs_model.errors import SVSError
 from svs_model.io_utils import atomic_path, write_image_rgb, write_kitti_disparity, write_pfm
+from svs_model.synth.scene import MODES, SynthOptions, SynthScene, render_scene
 
 LAYOUTS = ("kitti-raw", "kitti2015", "sceneflow")
 DEFAULT_SIZE_WH = {"kitti-raw": (1242, 375), "kitti2015": (1242, 375), "sceneflow": (960, 540)}
@@ -188,3 +188,14 @@ def write_layout(out: Path, num: int, seed: int, size_wh, layout: str, mode: str
     if layout == "kitti-raw":
         _write_text(out / SPLIT_FILE, "\n".join(split_lines) + "\n")
     return lefts
+
+
+def write_dataset(out_dir: str | Path, num: int, seed: int, size_wh: tuple[int, int] | None = None,
+                  layout: str = "kitti-raw", mode: str | None = None,
+                  options: SynthOptions | None = None, progress: bool = True) -> list[Path]:
+    """Render ``num`` scenes and write them in a real dataset layout (see ``write_layout``).
+
+    size_wh defaults to 1242x375 for KITTI layouts and 960x540 for sceneflow; mode to
+    driving for KITTI layouts and flying for sceneflow. Returns the left image paths.
+    """
+    return write_layout(Path(out_dir), num, seed, size_wh, layout, mode, options, progress)

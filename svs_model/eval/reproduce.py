@@ -21,9 +21,19 @@ from pathlib import Path
 
 import numpy as np
 
-from svs_model import evaluation as ev
 from svs_model.data.sample import StereoSample
 from svs_model.errors import SVSError
+from svs_model.eval import runner as ev
+from svs_model.eval.report import (
+    DEPTH_HEADER,
+    STEREO_HEADER,
+    depth_rows,
+    fmt,
+    markdown_table,
+    stereo_row,
+    write_json,
+    write_text,
+)
 
 DEFAULT_NUM = 40
 DEFAULT_FIGURE_SCENES = 2
@@ -141,7 +151,7 @@ def figure_panel(sample: StereoSample, frame: ev.FramePrediction, disparity_px: 
     import cv2
 
     from svs_model.colormaps import colorize_disparity
-    from svs_model.metrics import disp_error_image
+    from svs_model.eval.metrics import disp_error_image
 
     h, w = sample.left.shape[:2]
     right = right_view if right_view is not None else sample.right
@@ -270,13 +280,13 @@ def score_real(real_root: Path, pipelines: dict, batch_size: int, crop: str = "g
 
 def depth_table(results: dict, rows: Sequence[str], caps: Sequence[int], keys: Sequence[str] = ev.DEPTH_KEYS,
                 extra_cols: dict | None = None, extra_header: Sequence[str] = ()) -> str:
-    header = ("Approach", *extra_header, "cap", *ev.DEPTH_HEADER[: len(keys)])
+    header = ("Approach", *extra_header, "cap", *DEPTH_HEADER[: len(keys)])
     body = []
     for cap in caps:
         for row in rows:
             cells = [LABELS[row], *((extra_cols or {}).get(row, ()))]
-            body += ev.depth_rows(cells, results[row], (cap,), keys)
-    return ev.markdown_table(header, body)
+            body += depth_rows(cells, results[row], (cap,), keys)
+    return markdown_table(header, body)
 
 
 def render_markdown(report: dict) -> str:
@@ -311,10 +321,10 @@ def render_markdown(report: dict) -> str:
         "",
         "## Table 4: stereo D1 of mono SVS against stereo matchers on the true pairs (paper Table 4)",
         "",
-        ev.markdown_table(ev.STEREO_HEADER, [ev.stereo_row(LABELS[k], report["d1"][k]) for k in report["d1"]]),
+        markdown_table(STEREO_HEADER, [stereo_row(LABELS[k], report["d1"][k]) for k in report["d1"]]),
         "",
-        f"VSN PSNR (synthetic vs real right view): before finetuning {ev.fmt(report['psnr']['before'], 2)} dB, "
-        f"after {ev.fmt(report['psnr']['after'], 2)} dB.",
+        f"VSN PSNR (synthetic vs real right view): before finetuning {fmt(report['psnr']['before'], 2)} dB, "
+        f"after {fmt(report['psnr']['after'], 2)} dB.",
     ]
     real = report.get("real") or {}
     sets = [name for name, _ in REAL_SETS if name in real]
@@ -323,15 +333,15 @@ def render_markdown(report: dict) -> str:
         body = []
         for name in sets:
             for key in REAL_RUNS:
-                body.append([f"{name} ({real[name]['n_frames']} frame)", *ev.stereo_row(LABELS[key], real[name][key])])
-        lines.append(ev.markdown_table(("Frames", *ev.STEREO_HEADER), body))
+                body.append([f"{name} ({real[name]['n_frames']} frame)", *stereo_row(LABELS[key], real[name][key])])
+        lines.append(markdown_table(("Frames", *STEREO_HEADER), body))
         body = []
         for name in sets:
             for key in REAL_RUNS:
-                body += ev.depth_rows([f"{name} ({real[name]['n_frames']} frame)", LABELS[key]], real[name][key], (80,))
-        lines += ["", ev.markdown_table(("Frames", "Approach", "cap", *ev.DEPTH_HEADER), body)]
-        psnr = "; ".join(f"{n}: before {ev.fmt(real[n]['psnr']['before'], 2)} dB, after "
-                         f"{ev.fmt(real[n]['psnr']['after'], 2)} dB" for n in sets)
+                body += depth_rows([f"{name} ({real[name]['n_frames']} frame)", LABELS[key]], real[name][key], (80,))
+        lines += ["", markdown_table(("Frames", "Approach", "cap", *DEPTH_HEADER), body)]
+        psnr = "; ".join(f"{n}: before {fmt(real[n]['psnr']['before'], 2)} dB, after "
+                         f"{fmt(real[n]['psnr']['after'], 2)} dB" for n in sets)
         lines += ["", f"VSN PSNR on real frames: {psnr}."]
     else:
         lines += ["", "Real frames: none found (give --real-data DIR)."]
@@ -354,13 +364,11 @@ def reproduce(out_dir: Path, num: int = DEFAULT_NUM, seed: int = ev.TEST_SEED_BA
     from svs_model.io_utils import write_image_rgb
 
     t_start = time.perf_counter()
-    ev.check_test_seed(seed)
-    ev.check_choice(crop, ev.CROPS, "--crop")
     if num < 1:
         raise SVSError(f"--num: need at least 1 scene, got {num}")
     if batch_size < 1:
         raise SVSError(f"--batch-size: need at least 1, got {batch_size}")
-    out_dir = ev.check_writable_dir(Path(out_dir), "--out")
+    out_dir = Path(out_dir)
     names = stage_checkpoints(checkpoints, preset)
     real_root = find_real_data(real_data) if use_real else None
 
@@ -393,6 +401,6 @@ def reproduce(out_dir: Path, num: int = DEFAULT_NUM, seed: int = ev.TEST_SEED_BA
     fig_dir = out_dir / "figures"
     for key, image in figures.items():
         write_image_rgb(fig_dir / f"{key}.png", image)
-    ev.write_text(out_dir / "reproduce.md", markdown)
-    ev.write_json(out_dir / "reproduce.json", report)
+    write_text(out_dir / "reproduce.md", markdown)
+    write_json(out_dir / "reproduce.json", report)
     return report, markdown

@@ -17,7 +17,6 @@ disparity 0.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import cv2
 import numpy as np
@@ -31,11 +30,11 @@ from svs_model.camera import (
     kitti_default_camera,
 )
 from svs_model.data.sample import StereoSample
-from svs_model.data.synth_lidar import scan, tr_velo_to_cam
-from svs_model.data.synth_raycast import PinholeRays, cast
-from svs_model.data.synth_render import shade_view
-from svs_model.data.synth_world import World, driving_world, flying_world
 from svs_model.errors import SVSError
+from svs_model.synth.lidar import scan, tr_velo_to_cam
+from svs_model.synth.raycast import PinholeRays, cast
+from svs_model.synth.render import shade_view
+from svs_model.synth.world import World, driving_world, flying_world
 
 MODES = ("driving", "flying")
 # Seed ranges: training scenes use seeds below VAL_SEED_OFFSET, the held-out scenes of a
@@ -206,18 +205,5 @@ def scene_to_sample(scene: SynthScene) -> StereoSample:
         meta={"dataset": "svs-synth", "mode": scene.mode, "seed": scene.seed, **scene.meta})
 
 
-def write_dataset(out_dir: str | Path, num: int, seed: int, size_wh: tuple[int, int] | None = None,
-                  layout: str = "kitti-raw", mode: str | None = None,
-                  options: SynthOptions | None = None, progress: bool = True) -> list[Path]:
-    """Render ``num`` scenes and write them in a real dataset layout (see synth_writer).
-
-    size_wh defaults to 1242x375 for KITTI layouts and 960x540 for sceneflow; mode to
-    driving for KITTI layouts and flying for sceneflow. Returns the left image paths.
-    """
-    from svs_model.data.synth_writer import write_layout
-
-    return write_layout(Path(out_dir), num, seed, size_wh, layout, mode, options, progress)
-
-
 __all__ = ["SynthOptions", "SynthScene", "flying_camera", "render_scene",
-           "scene_to_sample", "write_dataset"]
+           "scene_to_sample"]
