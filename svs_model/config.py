@@ -6,6 +6,9 @@ from dataclasses import asdict, dataclass, field
 
 from svs_model.errors import SVSError
 
+# The checkpoint every command that runs the model uses when none is given.
+DEFAULT_CHECKPOINT = "tiny-e2e"
+
 
 @dataclass(frozen=True)
 class VSNConfig:

@@ -28,7 +28,7 @@ from svs_model.checkpoint import (
     load_checkpoint,
     load_parts_from,
 )
-from svs_model.config import SVSConfig, get_preset
+from svs_model.config import DEFAULT_CHECKPOINT, SVSConfig, get_preset
 from svs_model.errors import SVSError
 from svs_model.geometry import disparity_to_depth, resize_disparity, resize_rgb
 from svs_model.networks.layers import cast_network
@@ -37,7 +37,6 @@ from svs_model.prediction import MODES, Prediction
 
 MIN_SIZE_PX = 32
 PRECISIONS = {"fp32": torch.float32, "bf16": torch.bfloat16}
-DEFAULT_CHECKPOINT = "tiny-e2e"
 
 
 def check_image(image: np.ndarray, name: str = "image") -> np.ndarray:

@@ -7,6 +7,8 @@ from typing import Annotated
 
 import typer
 
+from svs_model.config import DEFAULT_CHECKPOINT
+
 
 def eval_model(
     dataset: Annotated[str, typer.Option(help="synth | kitti-eigen | kitti2015 | sceneflow | middlebury")] = "synth",
@@ -57,7 +59,7 @@ def eval_model(
     pipeline, ckpt_info = None, None
     if method in ev.NETWORK_METHODS:
         if checkpoint is None and vsn_from is None and smn_from is None:
-            checkpoint = "tiny-e2e"
+            checkpoint = DEFAULT_CHECKPOINT
         pipeline = ev.load_method_pipeline(method, checkpoint, vsn_from, smn_from, preset=preset, device=device,
                                                precision=precision)
         ckpt_info = {k: {"path": v.get("path"), "stage": v.get("stage"), "preset": v.get("preset")}

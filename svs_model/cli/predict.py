@@ -7,6 +7,7 @@ from typing import Annotated
 
 import typer
 
+from svs_model.config import DEFAULT_CHECKPOINT
 from svs_model.errors import SVSError
 
 MODE_HELP = "svs (synthesise the right view) | stereo_gt_right (match the real --right) | prob_disp (VSN only)"
@@ -54,7 +55,7 @@ def write_outputs(out_dir: Path, stem: str, pred) -> list[Path]:
 def predict(
     images: Annotated[list[Path], typer.Argument(help="Left images (any size; resized to the network's).")],
     out: Annotated[Path, typer.Option(help="Output folder.")],
-    checkpoint: Annotated[str, typer.Option(help="Checkpoint folder or shipped name.")] = "tiny-e2e",
+    checkpoint: Annotated[str, typer.Option(help="Checkpoint folder or shipped name.")] = DEFAULT_CHECKPOINT,
     right: Annotated[list[Path] | None, typer.Option(help="Real right view(s), one per image "
                                                           "(mode stereo_gt_right).")] = None,
     mode: Annotated[str, typer.Option(help=MODE_HELP)] = "svs",
