@@ -108,13 +108,22 @@ def read_checkpoint_info(folder: Path) -> dict:
     """config.json of a checkpoint folder, validated."""
     try:
         info = json.loads((folder / CONFIG_FILE).read_text())
-    except (OSError, json.JSONDecodeError) as e:
+    except (OSError, ValueError) as e:  # ValueError: bad JSON or not UTF-8
         raise SVSError(f"{folder / CONFIG_FILE}: cannot read checkpoint config ({e})") from None
+    if not isinstance(info, dict):
+        raise SVSError(f"{folder / CONFIG_FILE}: checkpoint config must be a JSON object")
     for key in ("preset", "stage", "config", "parts"):
         if key not in info:
             raise SVSError(f"{folder / CONFIG_FILE}: checkpoint config lacks {key!r}")
-    if info["stage"] not in STAGE_PARTS or tuple(info["parts"]) != STAGE_PARTS[info["stage"]]:
+    if (not isinstance(info["stage"], str) or info["stage"] not in STAGE_PARTS
+            or not isinstance(info["parts"], list) or tuple(info["parts"]) != STAGE_PARTS[info["stage"]]):
         raise SVSError(f"{folder / CONFIG_FILE}: stage {info['stage']!r} with parts {info['parts']} is not valid")
+    try:  # here, so the message names the file (SVSConfig.from_dict does not know it)
+        SVSConfig.from_dict(info["config"])
+    except (SVSError, AttributeError, TypeError, ValueError) as e:
+        prefix = "model config is malformed "
+        detail = str(e).removeprefix(prefix) if str(e).startswith(prefix) else f"({e})"
+        raise SVSError(f"{folder / CONFIG_FILE}: model config is malformed {detail}") from None
     return info
 
 

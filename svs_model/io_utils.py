@@ -16,6 +16,10 @@ import numpy as np
 from svs_model.errors import SVSError
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".ppm", ".bmp", ".tif", ".tiff", ".webp")
+# A 20000x20000 PNG is a few hundred KB on disk and >10 GB once decoded and resized: images
+# above this many pixels are refused from their header, before decoding.
+MAX_PIXELS_ENV = "SVS_MAX_IMAGE_PIXELS"
+DEFAULT_MAX_PIXELS = 50_000_000
 
 
 @contextlib.contextmanager
@@ -31,7 +35,10 @@ def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
         raise SVSError(f"{path.parent}: cannot create output folder ({e.strerror})") from None
     if not os.access(path.parent, os.W_OK):
         raise SVSError(f"{path.parent}: output folder is not writable")
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=f".tmp{path.suffix}", dir=path.parent)
+    try:
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=f".tmp{path.suffix}", dir=path.parent)
+    except OSError as e:  # e.g. /proc: "writable" to access(), yet no file can be made there
+        raise SVSError(f"{path.parent}: cannot write a file there ({e.strerror})") from None
     os.close(fd)
     tmp_path = Path(tmp)
     apply_default_mode(tmp_path)
@@ -61,9 +68,56 @@ def require_file(path: str | os.PathLike, what: str = "file") -> Path:
     return path
 
 
+def max_image_pixels() -> int:
+    """The pixel limit of ``read_image_rgb``: $SVS_MAX_IMAGE_PIXELS, default 50 MP."""
+    text = os.environ.get(MAX_PIXELS_ENV, "").strip()
+    if not text:
+        return DEFAULT_MAX_PIXELS
+    try:
+        value = int(float(text))
+    except (ValueError, OverflowError):
+        raise SVSError(f"${MAX_PIXELS_ENV}: expected a number of pixels, got {text!r}") from None
+    if value < 1:
+        raise SVSError(f"${MAX_PIXELS_ENV}: expected a positive number of pixels, got {text!r}")
+    return value
+
+
+def image_header_size(path: Path) -> tuple[int, int] | None:
+    """(width, height) from the file's header without decoding the pixels (PIL's lazy
+    open); None when PIL is missing or does not know the format (cv2 may still)."""
+    try:
+        from PIL import Image
+    except ImportError:
+        return None
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # PIL's own DecompressionBombWarning
+        limit, Image.MAX_IMAGE_PIXELS = Image.MAX_IMAGE_PIXELS, None
+        try:
+            with Image.open(path) as im:
+                return int(im.size[0]), int(im.size[1])
+        except Exception:  # noqa: BLE001 - any header PIL cannot parse: leave it to cv2
+            return None
+        finally:
+            Image.MAX_IMAGE_PIXELS = limit
+
+
+def check_image_pixels(path: Path) -> None:
+    """SVSError when the header of ``path`` declares more than ``max_image_pixels()``."""
+    size = image_header_size(path)
+    limit = max_image_pixels()
+    if size is not None and size[0] * size[1] > limit:
+        raise SVSError(f"{path}: image is {size[0]}x{size[1]} ({size[0] * size[1] / 1e6:.0f} MP), "
+                       f"above the {limit / 1e6:g} MP limit (raise it with ${MAX_PIXELS_ENV})")
+
+
 def read_image_rgb(path: str | os.PathLike) -> np.ndarray:
-    """Read an 8-bit colour image as (H, W, 3) uint8 RGB (greyscale is replicated)."""
+    """Read an 8- or 16-bit colour image as (H, W, 3) uint8 RGB (greyscale is replicated;
+    16-bit keeps its top 8 bits). Refused: images above ``max_image_pixels()`` (checked from
+    the header, before decoding) and float images (e.g. float TIFF: no agreed value range)."""
     path = require_file(path, "image")
+    check_image_pixels(path)
     try:
         data = path.read_bytes()
     except OSError as e:
@@ -77,6 +131,9 @@ def read_image_rgb(path: str | os.PathLike) -> np.ndarray:
         raise SVSError(f"{path}: cannot decode image (unreadable or truncated)")
     if img.dtype == np.uint16:
         img = (img >> 8).astype(np.uint8)
+    if img.dtype != np.uint8:
+        raise SVSError(f"{path}: {img.dtype} pixels; expected an 8- or 16-bit image (convert float "
+                       "images to 8-bit: their value range is not defined)")
     if img.ndim == 2:
         img = np.repeat(img[:, :, None], 3, axis=2)
     elif img.shape[2] == 4:
@@ -99,6 +156,7 @@ def read_kitti_disparity(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarra
         valid: (H, W) bool.
     """
     path = require_file(path, "disparity map")
+    check_image_pixels(path)
     raw = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
     if raw is None:
         raise SVSError(f"{path}: cannot decode disparity PNG (unreadable or truncated)")
@@ -139,8 +197,9 @@ def read_pfm(path: str | os.PathLike) -> np.ndarray:
             scale = float(f.readline().strip())
         except ValueError:
             raise SVSError(f"{path}: malformed PFM (bad scale line)") from None
-        if scale == 0:
-            raise SVSError(f"{path}: malformed PFM (scale is 0)")
+        if scale == 0 or not np.isfinite(scale):
+            raise SVSError(f"{path}: malformed PFM (scale is {scale}; expected a finite non-zero "
+                           "number whose sign gives the byte order)")
         dtype = "<f4" if scale < 0 else ">f4"
         count = width * height * channels
         if width == 0 or height == 0:

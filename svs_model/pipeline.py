@@ -16,6 +16,7 @@ import copy
 import sys
 import time
 from dataclasses import dataclass, replace
+from pathlib import Path
 
 import numpy as np
 import torch
@@ -33,7 +34,8 @@ from svs_model.errors import SVSError
 from svs_model.geometry import disparity_to_depth, resize_disparity, resize_rgb
 from svs_model.networks.layers import cast_network
 from svs_model.networks.svsnet import SVSNet
-from svs_model.prediction import MODES, Prediction
+from svs_model.prediction import MODE_PARTS, MODES, Prediction
+from svs_model.runtime import BACKENDS
 
 MIN_SIZE_PX = 32
 PRECISIONS = {"fp32": torch.float32, "bf16": torch.bfloat16}
@@ -79,6 +81,11 @@ class SVSPipeline:
     activations in bfloat16, the softmax, the selection layer and the grouped deconvolutions
     in float32; 2-3x faster convolutions on CPUs with AMX, and about 0.5 % of disparity
     error (tests/test_pipeline.py). A model in the other dtype is copied and cast.
+    backend: ``"torch"``, or ``"onnxruntime"`` / ``"openvino"``: the networks run as one
+    exported ONNX graph (``svs_model.runtime``; float32 model kept for the export, CPU only;
+    bf16 only in OpenVINO); everything around them is the same code.
+    onnx_path: with an ONNX backend, a file from ``svs export-onnx`` to run (it must match
+    the weights); None exports into the cache on first use.
     """
 
     model: SVSNet
@@ -86,10 +93,27 @@ class SVSPipeline:
     info: dict
     device: torch.device
     precision: str = "fp32"
+    backend: str = "torch"
+    onnx_path: str | None = None
 
     def __post_init__(self) -> None:
         if self.precision not in PRECISIONS:
             raise SVSError(f"precision must be one of {', '.join(PRECISIONS)}, got {self.precision!r}")
+        if self.backend not in BACKENDS:
+            raise SVSError(f"backend must be one of {', '.join(BACKENDS)}, got {self.backend!r}")
+        self.runner = None
+        if self.backend != "torch":
+            from svs_model.runtime.backends import OnnxRunner
+
+            if self.device.type != "cpu":
+                raise SVSError(f"--backend {self.backend} runs on the CPU; --device {self.device} "
+                               "is for --backend torch")
+            ckpt = self.info.get("checkpoint", {}).get("path")
+            label = f"checkpoint {Path(ckpt).name}" if ckpt else "the pipeline's weights"
+            self.runner = OnnxRunner(self.model, self.backend, self.precision, self.onnx_path, label)
+            return
+        if self.onnx_path is not None:
+            raise SVSError("--onnx needs --backend onnxruntime or openvino")
         dtype = PRECISIONS[self.precision]
         if self.model.smn.conv1[0].weight.dtype != dtype:  # the dtype the SMN runs in
             self.model = cast_network(copy.deepcopy(self.model), dtype)
@@ -125,18 +149,24 @@ class SVSPipeline:
 
         (w, h), (sw, sh) = self.config.vsn_size_wh, self.config.smn_size_wh
         left_vsn = to_tensor([resize_rgb(im, w, h) for im in images], self.device)
+        left_smn = right_smn = None
+        if mode != "prob_disp":
+            left_smn = to_tensor([resize_rgb(im, sw, sh) for im in images], self.device)
+            if mode == "stereo_gt_right":
+                right_smn = to_tensor([resize_rgb(r, sw, sh) for r in rights], self.device)
         t1 = time.perf_counter()
-        with torch.inference_mode():
-            vsn_out = self.model.synthesize(left_vsn)
+        if self.runner is not None:
+            vsn_out, smn_out = self._run_graph(mode, left_vsn, left_smn, right_smn)
             t2 = time.perf_counter()
-            smn_out = None
-            if mode != "prob_disp":
-                left_smn = to_tensor([resize_rgb(im, sw, sh) for im in images], self.device)
-                if mode == "svs":
-                    right_smn = self.model.upsample(vsn_out["right"])
-                else:
-                    right_smn = to_tensor([resize_rgb(r, sw, sh) for r in rights], self.device)
-                smn_out = self.model.match(left_smn, right_smn)
+        else:
+            with torch.inference_mode():
+                vsn_out = self.model.synthesize(left_vsn)
+                t2 = time.perf_counter()
+                smn_out = None
+                if mode != "prob_disp":
+                    if mode == "svs":
+                        right_smn = self.model.upsample(vsn_out["right"])
+                    smn_out = self.model.match(left_smn, right_smn)
         t3 = time.perf_counter()
 
         prob = vsn_out["prob"].float().cpu().numpy()
@@ -165,6 +195,7 @@ class SVSPipeline:
                 depth_m=depth_m, mode=mode, net_size_wh=(w, h), timings_ms={}))
         t4 = time.perf_counter()
         n = len(images)
+        # an ONNX backend runs both networks as one graph: all of it is under "vsn"
         timings = {"preprocess": (t1 - t0) * 1e3 / n, "vsn": (t2 - t1) * 1e3 / n,
                    "smn": (t3 - t2) * 1e3 / n, "postprocess": (t4 - t3) * 1e3 / n,
                    "total": (t4 - t0) * 1e3 / n}
@@ -172,10 +203,57 @@ class SVSPipeline:
             p.timings_ms = dict(timings)
         return preds
 
+    def _run_graph(self, mode: str, left_vsn: torch.Tensor, left_smn: torch.Tensor | None,
+                   right_smn: torch.Tensor | None) -> tuple[dict, dict | None]:
+        """The exported graph in place of the two networks: the same dicts of tensors as
+        ``synthesize`` / ``match`` (from the runtime's arrays, not copied)."""
+        def array(t: torch.Tensor | None) -> np.ndarray | None:
+            return None if t is None else t.contiguous().numpy()  # NCHW float32
+
+        out = {k: torch.from_numpy(v) for k, v in
+               self.runner.run(mode, array(left_vsn), array(left_smn), array(right_smn)).items()}
+        vsn_out = {"prob": out["prob_volume"], "right": out["right_view"], "prob_disparity": out["prob_disparity"]}
+        if mode == "prob_disp":
+            return vsn_out, None
+        levels = int(self.runner.session(mode).metadata["pyramid_levels"])
+        return vsn_out, {"disparity": out["disparity"], "pyramid": [out[f"pyramid_{i}"] for i in range(levels)]}
+
+
+def require_parts(mode: str, checkpoint: str | None, vsn_from: str | None = None,
+                  smn_from: str | None = None, option: str = "--mode", hint: str | None = None,
+                  allow_none: bool = True) -> None:
+    """Refuse a ``mode`` whose network parts (``MODE_PARTS``) none of the given checkpoints
+    holds, e.g. a ``vsn``-stage checkpoint for ``svs`` mode (reads config.json only). No
+    checkpoint at all passes with ``allow_none``: ``load_pipeline`` warns about random
+    weights itself. The one rule of ``svs predict``, ``svs eval`` and the viewers."""
+    from svs_model.checkpoint import read_checkpoint_info, resolve_checkpoint
+
+    if checkpoint is None and vsn_from is None and smn_from is None and allow_none:
+        return
+    have: set[str] = set()
+    what = []
+    if checkpoint is not None:
+        info = read_checkpoint_info(resolve_checkpoint(checkpoint))
+        have |= set(info["parts"])
+        what.append(f"{checkpoint} is stage {info['stage']!r}")
+    if vsn_from is not None:
+        have.add("vsn")
+    if smn_from is not None:
+        have |= {"upsample", "smn"}
+    needed = MODE_PARTS[mode]
+    if all(p in have for p in needed):
+        return
+    if hint is None:
+        runnable = [m for m in MODES if all(p in have for p in MODE_PARTS[m])]
+        hint = "give an e2e checkpoint" + (f", or {option} {' / '.join(runnable)}" if runnable else "")
+    raise SVSError(f"{option} {mode} needs trained {'+'.join(p for p in needed if p != 'upsample')} "
+                   f"weights ({'; '.join(what) or 'no checkpoint given'}): {hint}")
+
 
 def load_pipeline(checkpoint_dir: str | None = None, preset: str | None = "tiny", device: str = "cpu",
                   vsn_from: str | None = None, smn_from: str | None = None,
-                  precision: str = "fp32") -> SVSPipeline:
+                  precision: str = "fp32", backend: str = "torch",
+                  onnx_path: str | None = None) -> SVSPipeline:
     """Build the inference pipeline.
 
     checkpoint_dir: a checkpoint folder or shipped name; None -> the shipped ``tiny-e2e``
@@ -184,9 +262,17 @@ def load_pipeline(checkpoint_dir: str | None = None, preset: str | None = "tiny"
     vsn_from / smn_from: stage checkpoints whose VSN / SMN(+upsample) weights replace those
         of ``checkpoint_dir`` (e.g. tiny-vsn + tiny-smn = "SVS without finetuning").
     precision: ``"fp32"`` (default) or ``"bf16"`` (see SVSPipeline).
+    backend: ``"torch"`` (default), ``"onnxruntime"`` or ``"openvino"``; onnx_path: an
+        exported file for those (default: export into the cache; see SVSPipeline).
     """
     if precision not in PRECISIONS:
         raise SVSError(f"precision must be one of {', '.join(PRECISIONS)}, got {precision!r}")
+    if backend not in BACKENDS:
+        raise SVSError(f"backend must be one of {', '.join(BACKENDS)}, got {backend!r}")
+    if backend != "torch":
+        from svs_model.runtime.backends import require_runtime
+
+        require_runtime(backend)  # before minutes of checkpoint loading
     try:
         dev = torch.device(device)
     except (RuntimeError, TypeError) as e:
@@ -220,5 +306,7 @@ def load_pipeline(checkpoint_dir: str | None = None, preset: str | None = "tiny"
         infos["smn"] = load_parts_from(model, smn_from, ("upsample", "smn"), preset=preset)
     # channels_last: oneDNN's convolutions are ~1.5x faster on it for these narrow layers.
     model = model.to(dev).to(memory_format=torch.channels_last).eval()
-    cast_network(model, PRECISIONS[precision])  # in place: SVSPipeline then copies nothing
-    return SVSPipeline(model=model, config=model.cfg, info=infos, device=dev, precision=precision)
+    if backend == "torch":  # an ONNX backend exports the float32 weights
+        cast_network(model, PRECISIONS[precision])  # in place: SVSPipeline then copies nothing
+    return SVSPipeline(model=model, config=model.cfg, info=infos, device=dev, precision=precision,
+                       backend=backend, onnx_path=onnx_path)

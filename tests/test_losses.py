@@ -18,12 +18,12 @@ from svs_model.train.losses import (
 )
 
 
-def test_view_synthesis_loss_is_mean_abs():
+def test_view_synthesis_loss_sums_channels_per_pixel_on_255_scale():
     a = torch.zeros(1, 3, 2, 2)
     b = torch.zeros(1, 3, 2, 2)
-    b[0, 0, 0, 0] = 0.6  # one entry of 12 differs
+    b[0, 0, 0, 0] = 0.6  # two entries of 12 differ, over 4 pixels
     b[0, 2, 1, 1] = -0.3
-    assert view_synthesis_loss(a, b).item() == pytest.approx((0.6 + 0.3) / 12)
+    assert view_synthesis_loss(a, b).item() == pytest.approx((0.6 + 0.3) * 255 / 4)
     with pytest.raises(SVSError, match="differ in shape"):
         view_synthesis_loss(a, torch.zeros(1, 3, 2, 3))
 
@@ -107,6 +107,23 @@ def test_e2e_loss_adds_vsn_at_one_hundredth():
     real = torch.ones(1, 3, 2, 2)
     total, parts = e2e_loss(pyramid, gt, None, synth, real, weights=[0.1, 0.2])
     assert parts["smn"].item() == pytest.approx(0.1 * 2 + 0.2 * 2)
-    assert parts["vsn"].item() == pytest.approx(1.0)
-    assert total.item() == pytest.approx(0.6 + 0.01)
+    # |0 - 1| on every entry: the authors' units sum 3 channels of 255 each per pixel
+    assert parts["vsn"].item() == pytest.approx(765.0)
+    assert total.item() == pytest.approx(0.6 + 0.01 * 765.0)
     assert math.isfinite(total.item())
+
+
+def test_view_synthesis_loss_is_the_authors_caffe_l1():
+    """Independent computation of Caffe's L1 layer on 0..255 mean-subtracted images: sum of
+    |a - b| over channels and pixels, divided by the number of pixels (num x h x w)."""
+    import numpy as np
+
+    rng = np.random.default_rng(0)
+    a, b = rng.random((2, 3, 5, 7)), rng.random((2, 3, 5, 7))
+    mean_bgr = np.array([104.0, 117.0, 123.0])[None, :, None, None]
+    caffe_a, caffe_b = a * 255 - mean_bgr, b * 255 - mean_bgr
+    expected = np.abs(caffe_a - caffe_b).sum() / (2 * 5 * 7)
+    got = view_synthesis_loss(torch.tensor(a), torch.tensor(b)).item()
+    assert got == pytest.approx(expected, rel=1e-9)
+    # 765x the mean L1 over entries of [0, 1] images (what this loss was before)
+    assert got / np.abs(a - b).mean() == pytest.approx(765.0, rel=1e-9)

@@ -24,11 +24,26 @@ def load_depth_npz(path: Path, what: str) -> dict:
     from svs_model.io_utils import require_file
 
     require_file(path, f"{what} .npz")
+    with open(path, "rb") as f:
+        magic = f.read(4)
+    if magic not in (b"PK\x03\x04", b"PK\x05\x06"):  # an .npz is a zip archive
+        raise SVSError(f"{path}: not an .npz archive (starts {magic!r}); expected an .npz of (H, W) "
+                       "depth maps in metres keyed by frame id (np.savez)")
     try:
         with np.load(path, allow_pickle=False) as npz:
             return {key: npz[key] for key in npz.files}
     except (ValueError, OSError, EOFError, zipfile.BadZipFile) as e:
         raise SVSError(f"{path}: cannot read {what} .npz ({e})") from None
+
+
+def resized_frames(preds: dict, gts: dict) -> list[str]:
+    """Frame ids whose (H, W) prediction differs in size from its ground truth (the protocol
+    resizes those, nearest, to the GT's size)."""
+    import numpy as np
+
+    return sorted(k for k in set(preds) & set(gts)
+                  if np.ndim(preds[k]) == 2 and np.ndim(gts[k]) == 2
+                  and np.shape(preds[k]) != np.shape(gts[k]))
 
 
 def write_json(path: Path, payload: dict) -> None:
@@ -67,10 +82,25 @@ def eval_depth(
         raise SVSError(f"--cap: expected 80 or 50, got {cap}")
     if crop not in (*CROPS, "none"):
         raise SVSError(f"--crop: expected garg, eigen or none, got {crop!r}")
+    if json_out is not None:
+        from svs_model.cli.options import check_writable_file
+
+        check_writable_file(json_out, "--json")
     preds = load_depth_npz(pred, "prediction")
     gts = load_depth_npz(gt, "ground truth")
     result = evaluate_depth_frames(preds, gts, cap=cap, crop=crop, median_scaling=median_scaling)
+    resized = resized_frames(preds, gts)
+    if resized:
+        import sys
+
+        first = resized[0]
+        ph, pw = preds[first].shape
+        gh, gw = gts[first].shape
+        print(f"warning: {len(resized)} of {len(gts)} predictions differ in size from their ground "
+              f"truth (e.g. {first!r}: {pw}x{ph} vs {gw}x{gh}); resized (nearest) to the ground "
+              "truth's size", file=sys.stderr)
     payload = {k: result[k] for k in DEPTH_KEYS}
+    payload["resized_frames"] = resized
     lo, hi = CAPS[cap]
     typer.echo(f"depth: {payload['n_frames']} frames, cap {lo:g}-{hi:g} m, crop {crop}"
                + (", median scaling" if median_scaling else ""))

@@ -52,9 +52,20 @@ def check_writable_file(path: Path, option: str) -> Path:
     parent = path.parent
     while not parent.exists() and parent != parent.parent:
         parent = parent.parent
-    if not parent.is_dir() or not os.access(parent, os.W_OK):
+    if not parent.is_dir() or not os.access(parent, os.W_OK) or not _can_create_in(parent):
         raise SVSError(f"{path.parent}: {option} folder is not writable")
     return path
+
+
+def _can_create_in(folder: Path) -> bool:
+    """Whether a file can really be made in ``folder``: access() says yes to root in /proc."""
+    import tempfile
+
+    try:
+        with tempfile.NamedTemporaryFile(dir=folder, prefix=".svs-probe."):
+            return True
+    except OSError:
+        return False
 
 
 def check_writable_dir(path: Path, option: str) -> Path:
@@ -67,8 +78,67 @@ def check_writable_dir(path: Path, option: str) -> Path:
     probe = path
     while not probe.exists() and probe != probe.parent:
         probe = probe.parent
-    if not probe.is_dir() or not os.access(probe, os.W_OK):
+    if not probe.is_dir() or not os.access(probe, os.W_OK) or not _can_create_in(probe):
         raise SVSError(f"{path}: {option} folder is not writable")
     return path
 
 
+def check_port(port: int, option: str) -> int:
+    """A TCP port a server can bind: 1..65535 (bind() itself raises OverflowError past it)."""
+    if not 1 <= port <= 65535:
+        raise SVSError(f"{option}: expected a port number 1-65535, got {port}")
+    return port
+
+
+def check_number(value: float | None, option: str, minimum: float | None = 0.0,
+                 allow_equal: bool = False) -> float | None:
+    """A finite float option, > ``minimum`` (>= with ``allow_equal``; None: any finite value).
+    ``None`` (option not given) passes."""
+    import math
+
+    if value is None:
+        return None
+    if not math.isfinite(value):
+        raise SVSError(f"{option}: expected a finite number, got {value}")
+    if minimum is not None and (value < minimum or (value == minimum and not allow_equal)):
+        bound = ">=" if allow_equal else ">"
+        raise SVSError(f"{option}: must be {bound} {minimum:g}, got {value:g}")
+    return value
+
+
+def check_camera_options(fx: float | None, fy: float | None, cx: float | None, cy: float | None,
+                         baseline: float | None) -> None:
+    """--fx/--fy/--baseline finite and > 0, --cx/--cy finite (any sign: a crop may move them)."""
+    check_number(fx, "--fx")
+    check_number(fy, "--fy")
+    check_number(baseline, "--baseline")
+    check_number(cx, "--cx", minimum=None)
+    check_number(cy, "--cy", minimum=None)
+
+
+def is_loopback(host: str) -> bool:
+    """Whether ``host`` names this machine only (127.0.0.0/8, ::1, localhost)."""
+    import ipaddress
+
+    if host.strip().lower() == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host.strip("[]")).is_loopback
+    except ValueError:
+        return False
+
+
+def check_host(host: str, option: str = "--host") -> str:
+    """Warn (one stderr line) when a server will be reachable from other machines."""
+    import sys
+
+    if not host.strip():
+        raise SVSError(f"{option}: expected an address such as 127.0.0.1, got an empty string")
+    if not is_loopback(host):
+        print(f"warning: {option} {host} makes the viewer reachable from the network, and it has "
+              "no authentication: anyone who can reach this machine can see the images",
+              file=sys.stderr)
+    return host
+
+
+PRECISION_NAMES = ("fp32", "bf16")  # svs_model.pipeline.PRECISIONS, without importing torch

@@ -74,14 +74,21 @@ def predict(
     Writes <stem>_disparity.npy/.png, <stem>_depth.npy, <stem>_right_view.png,
     <stem>_prob_volume.npy (float16, D x h x w) and <stem>_prob_disparity.npy to --out.
     """
-    from svs_model.io_utils import read_image_rgb
-    from svs_model.pipeline import PRECISIONS, load_pipeline
+    from svs_model.cli import options
+    from svs_model.io_utils import IMAGE_SUFFIXES, list_images, read_image_rgb
     from svs_model.prediction import MODES
 
+    # every option is checked before torch is imported or a model is loaded
     if mode not in MODES:
         raise SVSError(f"--mode must be one of {', '.join(MODES)}, got {mode!r}")
-    if precision not in PRECISIONS:
-        raise SVSError(f"--precision must be one of {', '.join(PRECISIONS)}, got {precision!r}")
+    if precision not in options.PRECISION_NAMES:
+        raise SVSError(f"--precision must be one of {', '.join(options.PRECISION_NAMES)}, got {precision!r}")
+    options.check_camera_options(fx, fy, cx, cy, baseline)
+    # a folder stands for its images (name order)
+    images = [q for p in images for q in (list_images(p) if p.is_dir() else [p])]
+    for p in images:
+        if p.exists() and p.suffix.lower() not in IMAGE_SUFFIXES:
+            raise SVSError(f"{p}: not an image (expected one of {', '.join(IMAGE_SUFFIXES)})")
     rights = list(right or [])
     if mode == "stereo_gt_right" and len(rights) != len(images):
         raise SVSError(f"--mode stereo_gt_right needs one --right per image ({len(images)} images, "
@@ -93,13 +100,21 @@ def predict(
         raise SVSError("two input images share a file name stem; their outputs would collide")
     if out.exists() and not out.is_dir():
         raise SVSError(f"{out}: --out exists and is not a folder")
-    lefts = [read_image_rgb(p) for p in images]  # fail on a bad file before loading the model
+    options.check_writable_dir(out, "--out")
+    # fail on a bad file (unreadable, too large, too small) before loading the model
+    lefts = [read_image_rgb(p) for p in images]
     right_images = [read_image_rgb(p) for p in rights]
-    pipe = load_pipeline(checkpoint, preset=None, device=device, precision=precision)
+    from svs_model.pipeline import check_image, load_pipeline, require_parts
+
+    for p, im in zip([*images, *rights], [*lefts, *right_images], strict=True):
+        check_image(im, str(p))  # names the file, not the batch position
     intrinsics = [fx, fy, cx, cy, baseline]
+    cameras = [camera_for((left.shape[1], left.shape[0]), calib, intrinsics) for left in lefts]
+    require_parts(mode, checkpoint, option="--mode")
+    pipe = load_pipeline(checkpoint, preset=None, device=device, precision=precision)
     noted = False
     for i, (path, left) in enumerate(zip(images, lefts, strict=True)):
-        cam, note = camera_for((left.shape[1], left.shape[0]), calib, intrinsics)
+        cam, note = cameras[i]
         if note and not noted:
             typer.echo(note)
             noted = True

@@ -20,7 +20,11 @@ def train(
     out: Annotated[Path, typer.Option("--out", help="output folder (training state in OUT/last, checkpoint in OUT/<preset>-<stage>, e.g. OUT/tiny-vsn)")],
     preset: Annotated[str, typer.Option("--preset", help="tiny or paper (model size and hyper-parameters)")] = "tiny",
     data: Annotated[str | None, typer.Option("--data", help="synth-driving, synth-flying, kitti-raw, kitti2015 or sceneflow (default: the recipe's)")] = None,
-    root: Annotated[Path | None, typer.Option("--root", help="dataset folder; for synth-* an SVS-Synth scene cache (rendered on first use)")] = None,
+    root: Annotated[list[Path] | None, typer.Option("--root", help="dataset folder; for synth-* an SVS-Synth scene cache (rendered on first use); for real-pairs one or more folders of rectified pairs (repeat --root)")] = None,
+    real: Annotated[list[Path] | None, typer.Option("--real", help="recipe: folders of real rectified pairs; adds the real-photo stages (tiny-real-smn, tiny-real-vsn, tiny-real-e2e)")] = None,
+    photometric_weight: Annotated[float | None, typer.Option("--photometric-weight", help="weight of the self-supervised photometric reconstruction term (default: the recipe's)")] = None,
+    proxy_filter: Annotated[str | None, typer.Option("--proxy-filter", help="real-pairs: none or depth-hints (keep an SGBM proxy label only where it rebuilds the left view better than the prediction)")] = None,
+    synth_cache: Annotated[Path | None, typer.Option("--synth-cache", help="real-pairs: SVS-Synth scene cache of the synthetic mix (default OUT/synth-cache)")] = None,
     steps: Annotated[int | None, typer.Option("--steps", help="optimiser steps (default: the recipe's)")] = None,
     batch_size: Annotated[int | None, typer.Option("--batch-size", help="samples per step and process")] = None,
     lr: Annotated[float | None, typer.Option("--lr", help="base learning rate")] = None,
@@ -54,23 +58,34 @@ def train(
         raise SVSError(f"--workers must be >= 0, got {workers}")
     if rerun is not None and rerun.suffix != ".rrd":
         raise SVSError(f"--rerun {rerun}: expected a .rrd file name")
-    if root is not None and data is not None and not data.startswith("synth-") and not root.is_dir():
-        raise SVSError(f"{root}: --root folder not found")
+    roots = list(root or [])
+    for r in roots:
+        if data is not None and not data.startswith("synth-") and not r.is_dir():
+            raise SVSError(f"{r}: --root folder not found")
+    for r in real or []:
+        if not r.is_dir():
+            raise SVSError(f"{r}: --real folder not found")
+    if len(roots) > 1 and data != "real-pairs":
+        raise SVSError("several --root folders are only for --data real-pairs")
+    if real and stage != "recipe":
+        raise SVSError("--real is for `train recipe`; a single stage takes --data real-pairs --root DIR")
     recipe = get_recipe(preset)
     if stage == "recipe":
         if data is not None or vsn_from or smn_from or batchnorm or optimizer:
             raise SVSError("train recipe sets --data, --vsn-from, --smn-from, --optimizer and the VSN's "
                            "BatchNorm per stage; drop them")
-        run_recipe(preset, out, root=root, seed=seed, resume=resume, device=device, amp=amp,
-                   rerun_path=rerun, steps=steps, batch_size=batch_size, lr=lr, num_scenes=num_scenes,
-                   num_workers=workers, progress=progress)
+        run_recipe(preset, out, root=roots[0] if roots else None, seed=seed, resume=resume, device=device,
+                   amp=amp, rerun_path=rerun, steps=steps, batch_size=batch_size, lr=lr, num_scenes=num_scenes,
+                   num_workers=workers, progress=progress, real_roots=real or None)
         return
     stage_recipe = override(recipe.stage(stage, data), steps=steps, batch_size=batch_size, lr=lr, data=data,
-                            optimizer=optimizer)
+                            optimizer=optimizer, photometric_weight=photometric_weight,
+                            proxy_filter=proxy_filter)
     if num_scenes is not None:
         stage_recipe = replace(stage_recipe, num_scenes=num_scenes)
+    run_root = roots if data == "real-pairs" else (roots[0] if roots else None)
     run = StageRun(recipe=stage_recipe, preset=preset, out_dir=out, checkpoint_dir=out / f"{preset}-{stage}",
-                   root=root, seed=seed, resume=resume, device=device, amp=amp, rerun_path=rerun,
+                   root=run_root, seed=seed, synth_cache=synth_cache, resume=resume, device=device, amp=amp, rerun_path=rerun,
                    vsn_from=vsn_from, smn_from=smn_from, num_workers=workers, progress=progress,
                    batchnorm=batchnorm)
     run_stage(run)

@@ -27,6 +27,21 @@ Baseline = Annotated[float | None, typer.Option(help="Stereo baseline in metres.
 Host = Annotated[str, typer.Option(help="Address to bind (127.0.0.1 = this machine only).")]
 
 
+def _check_common(depth_cap: float, fx, fy, cx, cy, baseline, host: str | None = None,
+                  ports: dict[str, int] | None = None) -> None:
+    """The options every explorer command shares, checked before any heavy import."""
+    from svs_model.cli import options
+
+    options.check_number(depth_cap, "--depth-cap")
+    options.check_camera_options(fx, fy, cx, cy, baseline)
+    for option, port in (ports or {}).items():
+        options.check_port(port, option)
+    if ports and len(set(ports.values())) < len(ports):
+        raise SVSError(f"{' and '.join(ports)} must differ (both are {next(iter(ports.values()))})")
+    if host is not None:
+        options.check_host(host)
+
+
 def _camera_spec(calib, fx, fy, cx, cy, baseline):
     from svs_viz.frames import CameraSpec
 
@@ -51,9 +66,29 @@ def log(
     """Log predictions to rerun: one frame per step of the 'frame' timeline."""
     if sum([rrd is not None, spawn, serve]) != 1 and not (rrd is not None and serve):
         raise SVSError("choose where to log: --rrd OUT.rrd, --spawn or --serve (--rrd with --serve keeps the file)")
-    from svs_viz.frames import FrameResults, discover_frames, open_pipeline
-    from svs_viz.rerun_log import LogSettings, serve_rrd, spawn_viewer, temp_rrd_dir, write_rrd
+    _check_common(depth_cap, fx, fy, cx, cy, baseline, host=host if serve else None,
+                  ports={"--web-port": web_port, "--grpc-port": grpc_port} if serve else None)
+    if rrd is not None:
+        from svs_model.cli import options
 
+        if rrd.suffix != ".rrd":
+            raise SVSError(f"{rrd}: --rrd output must end in .rrd")
+        options.check_writable_file(rrd, "--rrd")
+    import shutil
+
+    from svs_viz.frames import FrameResults, discover_frames, open_pipeline
+    from svs_viz.rerun_log import (
+        LogSettings,
+        check_ports_free,
+        exit_on_signals,
+        serve_rrd,
+        spawn_viewer,
+        temp_rrd_dir,
+        write_rrd,
+    )
+
+    if serve:  # before minutes of model work, not after
+        check_ports_free(host, web_port, grpc_port)
     sources = discover_frames(inputs, right, gt)
     results = FrameResults(sources, open_pipeline(checkpoint),
                            _camera_spec(calib, fx, fy, cx, cy, baseline), keep=1)
@@ -64,12 +99,21 @@ def log(
     if spawn:
         spawn_viewer(stream, settings, has_gt, has_right)
         return
-    out = rrd if rrd is not None else temp_rrd_dir() / "svs.rrd"
-    write_rrd(stream, out, settings, has_gt, has_right)
-    if rrd is not None:
-        typer.echo(f"wrote {out} ({len(sources)} frame(s)); open with: rerun {out}")
-    if serve:
-        serve_rrd(out, host, web_port, grpc_port)
+    tmp_dir = None
+    # every way out (Ctrl+C, SIGTERM, SIGHUP, an error) stops the viewer and removes the temp .rrd
+    with exit_on_signals():
+        try:
+            if rrd is None:
+                tmp_dir = temp_rrd_dir()
+            out = rrd if rrd is not None else tmp_dir / "svs.rrd"
+            write_rrd(stream, out, settings, has_gt, has_right)
+            if rrd is not None:
+                typer.echo(f"wrote {out} ({len(sources)} frame(s)); open with: rerun {out}")
+            if serve:
+                serve_rrd(out, host, web_port, grpc_port)
+        finally:
+            if tmp_dir is not None:
+                shutil.rmtree(tmp_dir, ignore_errors=True)
 
 
 def view(
@@ -85,6 +129,10 @@ def view(
     baseline: Baseline = None,
 ) -> None:
     """Explore predictions in the browser (viser): panels, P_d slider, cloud, clicks."""
+    _check_common(depth_cap, fx, fy, cx, cy, baseline, host=host, ports={"--port": port})
+    from svs_model.cli import options
+
+    options.check_writable_dir(out, "--out")
     from svs_viz.frames import FrameResults, discover_frames, open_pipeline
     from svs_viz.viser_app import Explorer, check_port_free, serve_forever, start_server
 
@@ -110,13 +158,19 @@ def export(
     baseline: Baseline = None,
 ) -> None:
     """Write the predicted point cloud (metres, OpenCV camera frame) through open3d."""
-    from svs_viz.export import make_cloud, voxel_downsample, write_cloud
+    from svs_model.cli import options
+    from svs_viz.export import COLOUR_MODES, MIN_VOXEL_M, make_cloud, voxel_downsample, write_cloud
     from svs_viz.frames import SVS, FrameSource, compute_methods, load_frame, open_pipeline
 
     if out.suffix.lower() not in (".ply", ".pcd"):
         raise SVSError(f"{out}: --out must end in .ply or .pcd")
-    if voxel < 0:
-        raise SVSError(f"--voxel must be >= 0, got {voxel}")
+    options.check_number(voxel, "--voxel", allow_equal=True)
+    if 0 < voxel < MIN_VOXEL_M:
+        raise SVSError(f"--voxel: {voxel:g} m is too small (at least {MIN_VOXEL_M:g} m, or 0 to keep "
+                       "every point)")
+    options.check_choice(colour, COLOUR_MODES, "--colour")
+    _check_common(depth_cap, fx, fy, cx, cy, baseline)
+    options.check_writable_file(out, "--out")
     frame = load_frame(FrameSource(image), _camera_spec(calib, fx, fy, cx, cy, baseline))
     result = compute_methods(open_pipeline(checkpoint), frame, with_stereo=False)
     cloud = make_cloud(result.depth_m(SVS), frame.camera, frame.image, depth_cap, colour)
@@ -134,6 +188,8 @@ def demo(
     depth_cap: DepthCap = 80.0,
 ) -> None:
     """The shipped model on bundled SVS-Synth scenes: .rrd, .ply, panel PNGs, then the viewer."""
+    _check_common(depth_cap, None, None, None, None, None, host=None if no_serve else host,
+                  ports=None if no_serve else {"--port": port})
     from svs_viz.demo import print_outputs, run_demo
     from svs_viz.viser_app import Explorer, check_port_free, serve_forever, start_server
 

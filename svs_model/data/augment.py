@@ -171,3 +171,42 @@ def smn_augment(sample: StereoSample, rng: np.random.Generator,
     out = random_crop(resized, rng, *out_wh)
     out.meta["scale"] = resized.size_wh[0] / w
     return scale_colour(out, float(rng.uniform(*colour_range)))
+
+
+def photometric_augment(sample: StereoSample, rng: np.random.Generator, strength: float = 1.0,
+                        grey_prob: float = 0.2, blur_prob: float = 0.2) -> StereoSample:
+    """Appearance changes that narrow the synthetic-to-real gap; geometry is untouched.
+
+    One gamma / contrast / brightness draw for the pair plus a smaller independent one per
+    view (real rigs differ in exposure), Gaussian noise, sometimes a slight blur, and with
+    ``grey_prob`` both views in greyscale (the grey Karlsruhe / odometry pairs). ``strength``
+    scales every range (0 = identity).
+    """
+    def draw(low: float, high: float) -> float:
+        return float(rng.uniform(low, high))
+
+    gamma, contrast, bright = 1 + strength * draw(-0.2, 0.2), 1 + strength * draw(-0.2, 0.2), strength * draw(-0.08, 0.08)
+    grey = bool(rng.random() < grey_prob * (strength > 0))
+    blur_sigma = draw(0.4, 1.0) if rng.random() < blur_prob * (strength > 0) else 0.0
+    noise_sigma = strength * draw(0.0, 0.02)
+
+    def apply(img: np.ndarray | None) -> np.ndarray | None:
+        if img is None:
+            return None
+        g = gamma * (1 + strength * draw(-0.05, 0.05))
+        c = contrast * (1 + strength * draw(-0.05, 0.05))
+        b = bright + strength * draw(-0.02, 0.02)
+        x = img.astype(np.float32) / 255.0
+        if grey:
+            x = np.repeat(x @ np.array([[0.299], [0.587], [0.114]], np.float32), 3, axis=2)
+        x = np.clip(x, 0, 1) ** g
+        x = (x - 0.5) * c + 0.5 + b
+        if blur_sigma > 0:
+            x = cv2.GaussianBlur(x, (0, 0), blur_sigma)
+        if noise_sigma > 0:
+            shape = (*x.shape[:2], 1) if grey else x.shape  # grey stays grey
+            x = x + rng.normal(0.0, noise_sigma, shape).astype(np.float32)
+        return (np.clip(x, 0, 1) * 255 + 0.5).astype(np.uint8)
+
+    return replace(sample, left=apply(sample.left), right=apply(sample.right),
+                   meta={**sample.meta, "photometric": True})

@@ -51,6 +51,29 @@ def _matrix(kv: dict[str, str], key: str, shape: tuple[int, int], path: Path) ->
     return values.reshape(shape)
 
 
+def _image_size(values, path: Path, key: str) -> tuple[int, int]:
+    """(w, h) from two numbers that must be finite, positive whole pixel counts."""
+    w, h = (float(v) for v in values)
+    if not (np.isfinite(w) and np.isfinite(h)) or round(w) < 1 or round(h) < 1:
+        raise SVSError(f"{path}: calibration key {key!r} must be a positive image size, got {w:g} {h:g}")
+    return int(round(w)), int(round(h))
+
+
+def check_camera(cam: Camera, source: str) -> Camera:
+    """Refuse a camera whose numbers would turn depth into NaN / inf: fx, fy, baseline
+    finite and > 0, cx, cy finite, width and height >= 1."""
+    for key in ("fx", "fy", "baseline_m"):
+        v = float(getattr(cam, key))
+        if not (np.isfinite(v) and v > 0):
+            raise SVSError(f"{source}: {key} must be a finite positive number, got {v:g}")
+    for key in ("cx", "cy"):
+        if not np.isfinite(float(getattr(cam, key))):
+            raise SVSError(f"{source}: {key} must be finite, got {getattr(cam, key)}")
+    if cam.width < 1 or cam.height < 1:
+        raise SVSError(f"{source}: image size must be positive, got {cam.width}x{cam.height}")
+    return cam
+
+
 def _pad4(m: np.ndarray) -> np.ndarray:
     """3x3 or 3x4 -> 4x4 homogeneous (bottom row 0 0 0 1)."""
     out = np.eye(4)
@@ -82,7 +105,7 @@ def read_kitti_cam_to_cam(path: str | os.PathLike) -> dict:
         "P_rect_02": _matrix(kv, "P_rect_02", (3, 4), path),
         "P_rect_03": _matrix(kv, "P_rect_03", (3, 4), path),
         "R_rect_00": _pad4(_matrix(kv, "R_rect_00", (3, 3), path)),
-        "image_size_wh": (int(round(size[0])), int(round(size[1]))),
+        "image_size_wh": _image_size(size, path, "S_rect_02"),
     }
 
 
@@ -141,9 +164,13 @@ def read_middlebury_calib(calib_txt: str | os.PathLike) -> dict:
         if key not in kv:
             raise SVSError(f"{path}: calibration key {key!r} is missing")
         try:
-            out[key] = cast(float(kv[key])) if cast is int else cast(kv[key])
+            value = float(kv[key])
         except ValueError:
             raise SVSError(f"{path}: calibration key {key!r} is not a number") from None
+        if not np.isfinite(value) or (cast is int and value < 1):
+            raise SVSError(f"{path}: calibration key {key!r} must be a finite "
+                           f"{'positive whole number' if cast is int else 'number'}, got {kv[key]}")
+        out[key] = int(value) if cast is int else value
     out["baseline_m"] = out.pop("baseline") / 1000.0
     return out
 
@@ -152,6 +179,10 @@ def kitti_focal_baseline(calib: dict) -> tuple[float, float]:
     """focal = P_rect_02[0, 0]; baseline = b3 - b2 with b_i = P_rect_0i[0, 3] / -P_rect_0i[0, 0]
     (SPEC section 5)."""
     p2, p3 = calib["P_rect_02"], calib["P_rect_03"]
+    for name, p in (("P_rect_02", p2), ("P_rect_03", p3)):
+        if not (np.isfinite(p).all() and p[0, 0] > 0):
+            raise SVSError(f"calibration {name}: focal length must be finite and positive, "
+                           f"got {p[0, 0]:g}" + ("" if np.isfinite(p).all() else " (NaN/inf entries)"))
     b2 = p2[0, 3] / -p2[0, 0]
     b3 = p3[0, 3] / -p3[0, 0]
     return float(p2[0, 0]), float(b3 - b2)
@@ -183,6 +214,7 @@ def _kitti_camera_from_kv(path: Path, width: int | None, height: int | None) -> 
 
 
 def _resize(cam: Camera, width: int, height: int) -> Camera:
+    check_camera(cam, "calibration")  # a zero native size would divide by zero here
     return cam if (cam.width, cam.height) == (width, height) else cam.resized(width, height)
 
 
@@ -227,6 +259,15 @@ def camera_from_calib(path: str | os.PathLike, width: int | None = None,
             raise SVSError(f"{p}: no {RAW_CAM_TO_CAM}, calib.txt or camera.json in this folder")
     if not p.is_file():
         raise SVSError(f"{p}: calibration file not found")
+    try:
+        cam = _camera_from_file(p, width, height)
+    except SVSError as e:  # the checks below the readers do not know the file name
+        msg = str(e)
+        raise SVSError(msg if msg.startswith(str(p)) else f"{p}: {msg}") from None
+    return check_camera(cam, str(p))
+
+
+def _camera_from_file(p: Path, width: int | None, height: int | None) -> Camera:
     if p.suffix.lower() == ".json":
         cam = read_camera_json(p)
         return cam if width is None or height is None else _resize(cam, width, height)
@@ -262,8 +303,8 @@ def camera_from_options(width: int, height: int, calib: str | os.PathLike | None
         raise SVSError("--fx and --baseline must be given together (--fy, --cx, --cy default to "
                        "fx and the image centre)")
     fy = fx if fy is None else fy
-    if fx <= 0 or fy <= 0 or baseline_m <= 0:
-        raise SVSError("--fx, --fy and --baseline must be positive")
-    return Camera(fx=fx, fy=fy, cx=(width - 1) / 2.0 if cx is None else cx,
-                  cy=(height - 1) / 2.0 if cy is None else cy, baseline_m=baseline_m,
-                  width=width, height=height)
+    if not all(np.isfinite(v) and v > 0 for v in (fx, fy, baseline_m)):
+        raise SVSError("--fx, --fy and --baseline must be positive and finite")
+    return check_camera(Camera(fx=fx, fy=fy, cx=(width - 1) / 2.0 if cx is None else cx,
+                               cy=(height - 1) / 2.0 if cy is None else cy, baseline_m=baseline_m,
+                               width=width, height=height), "--fx/--fy/--cx/--cy/--baseline")

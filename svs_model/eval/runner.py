@@ -443,14 +443,6 @@ def evaluate(dataset, method: str, pipeline=None, caps: Sequence[int] = (80, 50)
 # Loading the pipeline a method needs
 # ---------------------------------------------------------------------------------------
 
-# Which checkpoint parts each network method reads.
-METHOD_PARTS: dict[str, tuple[str, ...]] = {
-    "svs": ("vsn", "upsample", "smn"),
-    "prob_disp": ("vsn",),
-    "stereo_gt_right": ("smn",),
-}
-
-
 def checkpoint_parts(name_or_folder: str) -> tuple[str, tuple[str, ...]]:
     """(stage, parts) stored in a checkpoint's config.json (no weights read)."""
     from svs_model.checkpoint import read_checkpoint_info, resolve_checkpoint
@@ -464,24 +456,10 @@ def load_method_pipeline(method: str, checkpoint: str | None, vsn_from: str | No
                          precision: str = "fp32"):
     """The SVS pipeline for ``method``, refusing checkpoints that lack the parts it reads
     (e.g. a ``vsn``-stage checkpoint for ``--method svs``) or are of another preset."""
-    needed = METHOD_PARTS[method]
-    have: set[str] = set()
-    stages = []
-    if checkpoint is not None:
-        stage, parts = checkpoint_parts(checkpoint)
-        have |= set(parts)
-        stages.append(f"{checkpoint} is stage {stage!r}")
-    if vsn_from is not None:
-        have.add("vsn")
-    if smn_from is not None:
-        have |= {"upsample", "smn"}
-    missing = [p for p in needed if p not in have]
-    if missing:
-        what = "; ".join(stages) or "no checkpoint given"
-        raise SVSError(f"--method {method} needs {'+'.join(p for p in needed if p != 'upsample')} weights "
-                       f"({what}): give an e2e checkpoint, or --vsn-from / --smn-from")
-    from svs_model.pipeline import load_pipeline
+    from svs_model.pipeline import load_pipeline, require_parts
 
+    require_parts(method, checkpoint, vsn_from, smn_from, option="--method", allow_none=False,
+                  hint="give an e2e checkpoint, or --vsn-from / --smn-from")
     return load_pipeline(checkpoint, preset=preset, device=device, vsn_from=vsn_from, smn_from=smn_from,
                          precision=precision)
 

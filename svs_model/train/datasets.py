@@ -32,6 +32,7 @@ from svs_model.data.augment import (
     PAPER_VSN_BASE_SCALE,
     PAPER_VSN_WH,
     e2e_augment,
+    photometric_augment,
     resize_sample,
     smn_augment,
     vsn_augment,
@@ -42,7 +43,7 @@ from svs_model.io_utils import atomic_path
 from svs_model.synth.scene import TEST_SEED_OFFSET, VAL_SEED_OFFSET  # noqa: F401  (re-exported)
 
 SYNTH_MODES = {"synth-driving": "driving", "synth-flying": "flying"}
-SPARSE_DATA = ("kitti-raw", "kitti2015")
+SPARSE_DATA = ("kitti-raw", "kitti2015", "real-pairs")
 CACHE_VERSION = 1
 
 Key = int | tuple[int, tuple[int, int]]
@@ -233,6 +234,52 @@ def open_kitti_raw_train(root: Path):
     return ds
 
 
+class ConcatSource:
+    """Several sources as one index space (``.ids`` concatenated); ``repeats[i]`` lists
+    source i that many times, which sets the mix of real and synthetic batches."""
+
+    def __init__(self, sources: Sequence, repeats: Sequence[int] | None = None):
+        repeats = list(repeats) if repeats is not None else [1] * len(sources)
+        self.parts = [(src, r) for src, r in zip(sources, repeats, strict=True) if r > 0 and len(src)]
+        if not self.parts:
+            raise SVSError("mixed training data: every source is empty")
+        self.ids = [i for src, r in self.parts for _ in range(r) for i in src.ids]
+        self.sources = [src for src, _ in self.parts]
+
+    def __len__(self) -> int:
+        return len(self.ids)
+
+    def __getitem__(self, index: int) -> StereoSample:
+        if not 0 <= index < len(self):
+            raise IndexError(index)
+        for src, r in self.parts:
+            if index < r * len(src):
+                return src[index % len(src)]
+            index -= r * len(src)
+        raise IndexError(index)
+
+
+def real_roots(root) -> list[Path]:
+    """``--root`` of ``--data real-pairs``: one folder or several."""
+    roots = [root] if isinstance(root, (str, os.PathLike)) else list(root or [])
+    if not roots:
+        raise SVSError("--data real-pairs needs --root DIR (one or more folders of rectified pairs)")
+    return [Path(r) for r in roots]
+
+
+def open_real_pairs(root, split: str, labels: bool, cache_dir: Path | None):
+    """Real rectified pairs (train / val frame ranges), with SGBM proxy labels when
+    ``labels`` (the SMN and e2e stages)."""
+    from svs_model.data.real_pairs import RealPairsDataset
+
+    ds = RealPairsDataset(real_roots(root), split=split)
+    if not labels:
+        return ds
+    from svs_model.train.proxy_labels import ProxyLabelledSource
+
+    return ProxyLabelledSource(ds, cache_dir)
+
+
 def open_source(data: str, root: str | os.PathLike | None, size_wh: tuple[int, int], num_scenes: int = 200):
     """The training samples of ``--data`` (SVS-Synth renders at ``size_wh``; ROOT is then the
     scene cache, optional)."""
@@ -335,8 +382,13 @@ class SMNTrainSet(Dataset):
     (DispNet's Scene Flow crops).
     """
 
-    def __init__(self, source, smn_wh: tuple[int, int], fit: bool = True):
+    def __init__(self, source, smn_wh: tuple[int, int], fit: bool = True,
+                 crop_wh: tuple[int, int] | None = None, photometric: float = 0.0):
         self.source, self.smn_wh, self.fit = source, tuple(smn_wh), fit
+        # crop_wh: train on random crops of the SMN-size frame (fully convolutional: the
+        # same disparity scale as at test time, more steps per minute).
+        self.crop_wh = tuple(crop_wh) if crop_wh else self.smn_wh
+        self.photometric = photometric
 
     def __len__(self) -> int:
         return len(self.source)
@@ -348,9 +400,12 @@ class SMNTrainSet(Dataset):
             s = resize_sample(s, *self.smn_wh)
         else:
             scale = max(self.smn_wh[0] / w, self.smn_wh[1] / h) if self.fit else 1.0
-            s = smn_augment(s, rng, out_wh=self.smn_wh, scale=scale)
+            s = smn_augment(s, rng, out_wh=self.crop_wh, scale=scale)
+            if self.photometric > 0:
+                s = photometric_augment(s, rng, strength=self.photometric)
         disp, valid = disparity_tensors(s)
-        return {"left": image_tensor(s.left), "right": image_tensor(s.right), "disparity": disp, "valid": valid}
+        return {"left": image_tensor(s.left), "right": image_tensor(s.right), "disparity": disp, "valid": valid,
+                "exact_gt": torch.tensor(s.meta.get("gt") != "sgbm-proxy")}
 
 
 class E2ETrainSet(Dataset):
@@ -380,11 +435,12 @@ class E2ETrainSet(Dataset):
                 "disparity": disp, "valid": valid}
 
 
-def stage_dataset(stage: str, source, vsn_wh: tuple[int, int], smn_wh: tuple[int, int], data: str) -> Dataset:
+def stage_dataset(stage: str, source, vsn_wh: tuple[int, int], smn_wh: tuple[int, int], data: str,
+                  crop_wh: tuple[int, int] | None = None, photometric: float = 0.0) -> Dataset:
     if stage == "vsn":
         return VSNTrainSet(source, vsn_wh)
     if stage == "smn":
-        return SMNTrainSet(source, smn_wh, fit=data != "sceneflow")
+        return SMNTrainSet(source, smn_wh, fit=data != "sceneflow", crop_wh=crop_wh, photometric=photometric)
     if stage == "e2e":
         return E2ETrainSet(source, vsn_wh, smn_wh)
     raise SVSError(f"unknown stage {stage!r}; choose vsn, smn or e2e")

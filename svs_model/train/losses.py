@@ -1,6 +1,9 @@
 """Training losses of the three stages (SPEC sections 2-4).
 
-- VSN: L1 between the synthetic and the real right view, mean over entries.
+- VSN: L1 between the synthetic and the real right view in the authors' units: Caffe's
+  L1 on 0..255 (mean-subtracted) images, summed over the three channels and divided by
+  the pixel count, i.e. 3 x 255 = 765 times the mean over entries of [0, 1] images. The
+  paper's learning rates (SGD 2e-4) and e2e weight (0.01) are tuned for these units.
 - SMN: multi-scale L1 on disparity. Every pyramid level is in pixels of the SMN input, so
   the ground truth is only resized (nearest), never rescaled in value. Sparse ground truth
   (KITTI) counts only where gt >= 1 px and is normalised by the number of valid pixels.
@@ -22,15 +25,18 @@ E2E_FINE_WEIGHT = 0.2
 # KITTI's sparse ground truth: a disparity below 1 px is a far point or a hole.
 SPARSE_MIN_DISPARITY_PX = 1.0
 VSN_LOSS_WEIGHT_E2E = 0.01
+# Caffe L1 on 0..255 images, channels summed: 255 per unit of [0, 1], 3 channels.
+PIXEL_SCALE = 255.0
 WEIGHT_SCHEDULES = ("e2e", "dispnet")
 
 
 def view_synthesis_loss(right_synth: torch.Tensor, right_real: torch.Tensor) -> torch.Tensor:
-    """L1 over all entries. Both (B, 3, h, w) in [0, 1]; returns a scalar."""
+    """The authors' VSN L1: sum over channels of |synthetic - real| on a 0..255 scale,
+    mean over the B x h x w pixels. Both (B, 3, h, w) in [0, 1]; returns a scalar."""
     if right_synth.shape != right_real.shape:
         raise SVSError(f"view synthesis loss: synthetic right {tuple(right_synth.shape)} "
                        f"and real right {tuple(right_real.shape)} differ in shape")
-    return (right_synth - right_real).abs().mean()
+    return (right_synth - right_real).abs().sum(dim=1).mean() * PIXEL_SCALE
 
 
 def resize_nearest(gt: torch.Tensor, size_hw: tuple[int, int]) -> torch.Tensor:

@@ -15,7 +15,8 @@ from dataclasses import asdict, dataclass, field, replace
 from svs_model.errors import SVSError
 
 STAGES = ("vsn", "smn", "e2e")
-DATA_CHOICES = ("synth-driving", "synth-flying", "kitti-raw", "kitti2015", "sceneflow")
+DATA_CHOICES = ("synth-driving", "synth-flying", "kitti-raw", "kitti2015", "sceneflow", "real-pairs")
+PROXY_FILTERS = ("none", "depth-hints")
 
 
 @dataclass(frozen=True)
@@ -48,6 +49,14 @@ class StageRecipe:
         (0 = ``steps``).
     vsn_loss_weight: weight of the view-synthesis loss in the e2e stage (paper: 0.01).
     grad_clip: max global gradient norm, or 0 for none.
+    crop_wh: smn stage: random crops of the SMN-size frame (None: the whole frame).
+    augment: strength of the photometric augmentation (``photometric_augment``; 0 = off).
+    mix: ``real-pairs`` stages: SVS-Synth sets mixed in, as (data, number of scenes).
+    real_repeat: how many times the real training pairs are listed beside ``mix``.
+    photometric_weight / smoothness_weight: weights of the self-supervised reconstruction
+        and edge-aware smoothness terms on the finest disparity (0 = off).
+    proxy_filter: ``none`` (every valid SGBM proxy pixel is a label) or ``depth-hints``
+        (only where the proxy rebuilds the left view better than the prediction).
     """
 
     name: str
@@ -68,6 +77,13 @@ class StageRecipe:
     log_every: int = 10
     ckpt_every: int = 200
     sample_every: int = 200
+    crop_wh: tuple[int, int] | None = None
+    augment: float = 0.0
+    mix: tuple[tuple[str, int], ...] = ()
+    real_repeat: int = 1
+    photometric_weight: float = 0.0
+    smoothness_weight: float = 0.0
+    proxy_filter: str = "none"
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -95,6 +111,7 @@ class Recipe:
 
 
 _PAPER_SGD_WD = 5e-4
+REAL_SMN_STEPS, REAL_VSN_STEPS, REAL_E2E_STEPS = 6000, 2000, 1500
 
 RECIPES: dict[str, Recipe] = {
     "paper": Recipe(
@@ -139,6 +156,24 @@ RECIPES: dict[str, Recipe] = {
             StageRecipe(name="tiny-e2e", stage="e2e", data="synth-driving", steps=750, batch_size=2,
                         optimizer=OptimizerRecipe(name="adam", lr=1e-4, milestones=(500,)),
                         num_scenes=600, vsn_from="tiny-vsn", smn_from="tiny-smn", grad_clip=10.0),
+            # Real-photo adaptation (``--real DIR``): the real pairs (SGBM proxy labels,
+            # Depth Hints filtered, plus photometric reconstruction) mixed with both synth sets,
+            # on 384x128 crops with strong photometric augmentation.
+            StageRecipe(name="tiny-real-smn", stage="smn", data="real-pairs", steps=REAL_SMN_STEPS, batch_size=6,
+                        optimizer=OptimizerRecipe(name="adam", lr=3e-4, milestones=(int(REAL_SMN_STEPS * 0.7),),
+                                                  warmup_steps=50),
+                        smn_from="tiny-e2e", grad_clip=10.0, crop_wh=(384, 128), augment=1.0,
+                        mix=(("synth-flying", 400), ("synth-driving", 600)), real_repeat=4,
+                        photometric_weight=1.0, smoothness_weight=0.05, proxy_filter="depth-hints",
+                        ckpt_every=100, log_every=20),
+            StageRecipe(name="tiny-real-vsn", stage="vsn", data="real-pairs", steps=REAL_VSN_STEPS, batch_size=8,
+                        optimizer=OptimizerRecipe(name="adam", lr=3e-4, milestones=(int(REAL_VSN_STEPS * 0.7),)),
+                        vsn_from="tiny-e2e", grad_clip=10.0, mix=(("synth-driving", 600),), real_repeat=5,
+                        ckpt_every=100, log_every=20),
+            StageRecipe(name="tiny-real-e2e", stage="e2e", data="real-pairs", steps=REAL_E2E_STEPS, batch_size=2,
+                        optimizer=OptimizerRecipe(name="adam", lr=5e-5, milestones=(int(REAL_E2E_STEPS * 0.7),)),
+                        vsn_from="tiny-real-vsn", smn_from="tiny-real-smn", grad_clip=10.0,
+                        mix=(("synth-driving", 600),), real_repeat=5, ckpt_every=100, log_every=20),
         ),
     ),
 }
@@ -154,7 +189,8 @@ OPTIMIZERS = ("sgd", "adam")
 
 
 def override(stage: StageRecipe, steps: int | None = None, batch_size: int | None = None,
-             lr: float | None = None, data: str | None = None, optimizer: str | None = None) -> StageRecipe:
+             lr: float | None = None, data: str | None = None, optimizer: str | None = None,
+             photometric_weight: float | None = None, proxy_filter: str | None = None) -> StageRecipe:
     """The stage with the CLI's overrides applied (None keeps the recipe's value). A new
     ``optimizer`` keeps the schedule (milestones, warm-up) and the weight decay."""
     if steps is not None and steps < 1:
@@ -167,6 +203,14 @@ def override(stage: StageRecipe, steps: int | None = None, batch_size: int | Non
         raise SVSError(f"unknown --data {data!r}; choose one of {', '.join(DATA_CHOICES)}")
     if optimizer is not None and optimizer not in OPTIMIZERS:
         raise SVSError(f"unknown --optimizer {optimizer!r}; choose one of {', '.join(OPTIMIZERS)}")
+    if photometric_weight is not None and not photometric_weight >= 0:
+        raise SVSError(f"--photometric-weight must be >= 0, got {photometric_weight}")
+    if proxy_filter is not None and proxy_filter not in PROXY_FILTERS:
+        raise SVSError(f"unknown --proxy-filter {proxy_filter!r}; choose one of {', '.join(PROXY_FILTERS)}")
+    if photometric_weight is not None:
+        stage = replace(stage, photometric_weight=photometric_weight)
+    if proxy_filter is not None:
+        stage = replace(stage, proxy_filter=proxy_filter)
     opt = stage.optimizer if optimizer is None else replace(stage.optimizer, name=optimizer)
     opt = opt if lr is None else replace(opt, lr=lr)
     # Milestones, warm-up and the DispNet curriculum stay in absolute steps, so a run cut

@@ -25,7 +25,9 @@ from svs_model.train.datasets import (
     SPARSE_DATA,
     SYNTH_MODES,
     VAL_SEED_OFFSET,
+    ConcatSource,
     SynthSource,
+    open_real_pairs,
     open_source,
     open_val_source,
     stage_dataset,
@@ -44,6 +46,7 @@ from svs_model.train.losses import (
     multiscale_disparity_loss,
     view_synthesis_loss,
 )
+from svs_model.train.photometric import depth_hints_mask, reconstruction_loss, smoothness_loss
 from svs_model.train.recipes import StageRecipe, get_recipe, override
 
 VSN_PARTS = ("vsn",)
@@ -69,6 +72,8 @@ class StageRun:
     num_workers: int | None = None
     progress: bool = True
     batchnorm: bool = False  # vsn stage: the authors' first VSN stage, BN in the branches
+    synth_cache: Path | None = None  # real-pairs stages: scene cache of the synth mix
+    proxy_cache: Path | None = None  # real-pairs stages: SGBM proxy-label cache
 
 
 # ----------------------------------------------------------------------------- step functions
@@ -85,13 +90,40 @@ def _progress(recipe: StageRecipe, step: int) -> float:
     return min(1.0, step / max(horizon - 1, 1))
 
 
+def self_supervised_terms(recipe: StageRecipe, left: torch.Tensor, right: torch.Tensor,
+                          disparity_px: torch.Tensor) -> tuple[torch.Tensor, dict]:
+    """The recipe's photometric + smoothness terms on the finest disparity (B, 1, H, W) px."""
+    total, parts = disparity_px.new_zeros(()), {}
+    if recipe.photometric_weight > 0:
+        parts["photometric"] = reconstruction_loss(left, right, disparity_px)
+        total = total + recipe.photometric_weight * parts["photometric"]
+    if recipe.smoothness_weight > 0:
+        parts["smoothness"] = smoothness_loss(disparity_px, left)
+        total = total + recipe.smoothness_weight * parts["smoothness"]
+    return total, parts
+
+
+def label_mask(recipe: StageRecipe, batch: dict, left: torch.Tensor, right: torch.Tensor,
+               finest: torch.Tensor) -> torch.Tensor:
+    """Where the ground truth supervises: exact GT everywhere it is valid; SGBM proxies
+    filtered by Depth Hints when the recipe says so."""
+    valid = batch["valid"]
+    if recipe.proxy_filter != "depth-hints" or "exact_gt" not in batch:
+        return valid
+    hints = depth_hints_mask(left, right, finest.float(), batch["disparity"], valid)
+    exact = batch["exact_gt"].view(-1, 1, 1, 1).bool()
+    return torch.where(exact, valid.bool(), hints)
+
+
 def make_smn_step(recipe: StageRecipe, sparse: bool):
     def smn_step(net: nn.Module, batch: dict, step: int) -> tuple[torch.Tensor, dict]:
         pyramid = net(batch["left"], batch["right"])
         weights = level_weights(len(pyramid), recipe.loss_schedule, _progress(recipe, step))
-        loss, per_level = multiscale_disparity_loss(pyramid, batch["disparity"], batch["valid"],
+        valid = label_mask(recipe, batch, batch["left"], batch["right"], pyramid[-1])
+        loss, per_level = multiscale_disparity_loss(pyramid, batch["disparity"], valid,
                                                     sparse=sparse, weights=weights)
-        return loss, {"l1_finest": per_level[-1].detach()}
+        extra, parts = self_supervised_terms(recipe, batch["left"], batch["right"], pyramid[-1].float())
+        return loss + extra, {"l1_finest": per_level[-1].detach(), **{k: v.detach() for k, v in parts.items()}}
     return smn_step
 
 
@@ -199,6 +231,24 @@ def _trainable(model: nn.Module, stage: str) -> nn.Module:
     return {"vsn": model.vsn, "smn": model.smn, "e2e": model}[stage]
 
 
+def open_real_sources(run: StageRun, render_wh: tuple[int, int]):
+    """(train, held-out, True) for ``--data real-pairs``: the real pairs' training frame
+    ranges (with SGBM proxy labels for the smn / e2e stages) mixed with the recipe's
+    SVS-Synth sets; held out are the real pairs' last frames (scored against proxies)."""
+    r = run.recipe
+    labels = r.stage != "vsn"
+    proxy_cache = run.proxy_cache or run.out_dir / "proxy-cache"
+    real_train = open_real_pairs(run.root, "train", labels, proxy_cache)
+    real_val = open_real_pairs(run.root, "val", labels, proxy_cache)
+    parts, repeats = [real_train], [r.real_repeat]
+    for data, num in r.mix:
+        if data not in SYNTH_MODES:
+            raise SVSError(f"recipe {r.name}: mix entries must be synth-driving or synth-flying, got {data!r}")
+        parts.append(SynthSource(SYNTH_MODES[data], num, render_wh, 0, run.synth_cache or run.out_dir / "synth-cache"))
+        repeats.append(1)
+    return ConcatSource(parts, repeats), real_val, True
+
+
 def run_stage(run: StageRun, info: DistInfo | None = None) -> Path:
     """Train one stage and write its checkpoint; returns the checkpoint folder."""
     r = run.recipe
@@ -215,10 +265,14 @@ def run_stage(run: StageRun, info: DistInfo | None = None) -> Path:
         raise SVSError("--amp needs a CUDA device (mixed precision is CUDA-only here); drop --amp")
     model = build_model(run, cfg)
     render_wh = cfg.smn_size_wh
-    source = open_source(r.data, run.root, render_wh, r.num_scenes)
-    train_source, val_source, held_out = open_val_source(r.data, source, run.root, render_wh, r.val_scenes)
+    if r.data == "real-pairs":
+        train_source, val_source, held_out = open_real_sources(run, render_wh)
+    else:
+        source = open_source(r.data, run.root, render_wh, r.num_scenes)
+        train_source, val_source, held_out = open_val_source(r.data, source, run.root, render_wh, r.val_scenes)
     sparse = r.data in SPARSE_DATA
-    train_set = stage_dataset(r.stage, train_source, cfg.vsn_size_wh, cfg.smn_size_wh, r.data)
+    train_set = stage_dataset(r.stage, train_source, cfg.vsn_size_wh, cfg.smn_size_wh, r.data,
+                              crop_wh=r.crop_wh, photometric=r.augment)
     val_set = stage_dataset(r.stage, val_source, cfg.vsn_size_wh, cfg.smn_size_wh, r.data)
     step_fn = {"vsn": lambda: vsn_step, "smn": lambda: make_smn_step(r, sparse),
                "e2e": lambda: make_e2e_step(r, sparse)}[r.stage]()
@@ -274,14 +328,17 @@ def _finished(ckpt: Path, steps: int) -> bool:
 def run_recipe(preset: str, out_dir: Path, root: Path | None = None, seed: int = 0, resume: bool = False,
                device: str = "auto", amp: bool = False, rerun_path: Path | None = None,
                steps: int | None = None, batch_size: int | None = None, lr: float | None = None,
-               num_scenes: int | None = None, num_workers: int | None = None, progress: bool = True) -> list[Path]:
+               num_scenes: int | None = None, num_workers: int | None = None, progress: bool = True,
+               real_roots: list[Path] | None = None) -> list[Path]:
     """All stages of ``preset``'s recipe into OUT/<stage name>. With ``resume``, finished
-    stages are skipped and the interrupted one continues from its OUT/runs/<name>/last."""
+    stages are skipped and the interrupted one continues from its OUT/runs/<name>/last.
+    The ``real-pairs`` stages run only with ``real_roots`` (folders of rectified pairs)."""
     recipe = get_recipe(preset)
     cfg = get_preset(preset)
     ensure_writable_dir(out_dir)
     info = init_distributed(device)
-    stages = [override(s, steps=steps, batch_size=batch_size, lr=lr) for s in recipe.stages]
+    stages = [override(s, steps=steps, batch_size=batch_size, lr=lr) for s in recipe.stages
+              if s.data != "real-pairs" or real_roots]
     if num_scenes is not None:
         stages = [replace(s, num_scenes=num_scenes) for s in stages]
     cache = root if root is not None else out_dir / "synth-cache"
@@ -307,8 +364,10 @@ def run_recipe(preset: str, out_dir: Path, root: Path | None = None, seed: int =
             done[s.name] = ckpt
             continue
         stage_resume = resume and (run_dir / "last").is_dir()
+        stage_root = cache if s.data in SYNTH_MODES else (real_roots if s.data == "real-pairs" else root)
         run = StageRun(recipe=s, preset=preset, out_dir=run_dir, checkpoint_dir=ckpt,
-                       root=cache if s.data in SYNTH_MODES else root, seed=seed, resume=stage_resume,
+                       root=stage_root, seed=seed, resume=stage_resume,
+                       synth_cache=cache, proxy_cache=out_dir / "proxy-cache",
                        device=device, amp=amp,
                        rerun_path=None if rerun_path is None else rerun_path.with_name(
                            f"{rerun_path.stem}-{s.name}{rerun_path.suffix or '.rrd'}"),

@@ -1,0 +1,193 @@
+"""Plain folders of rectified stereo pairs without ground truth (``--data real-pairs``).
+
+Every folder under each root that holds one of these layouts is a *sequence*:
+
+| layout | left | right |
+|---|---|---|
+| Karlsruhe sequences | ``I1_NNNNNN.png`` | ``I2_NNNNNN.png`` (same folder) |
+| KITTI raw | ``image_02/[data/]NAME`` | ``image_03/[data/]NAME`` |
+| KITTI 2015 | ``image_2/NAME`` | ``image_3/NAME`` |
+| KITTI 2012 | ``colored_0/NAME`` | ``colored_1/NAME`` |
+| plain | ``left.png`` / ``left/NAME`` | ``right.png`` / ``right/NAME`` |
+
+Grey images are replicated to three channels (``read_image_rgb``). The camera comes from a
+``calib.txt`` / ``calib_cam_to_cam.txt`` / ``camera.json`` in the sequence folder or its
+parent (Karlsruhe ``P1_roi``/``P2_roi`` or ``P1``/``P2``, KITTI ``P_rect_02``/``P2``), else
+KITTI's default camera scaled to the image (``meta["camera_source"]`` says which).
+
+The held-out split is by frame range inside each sequence (its last frames), never at
+random: neighbouring frames of one drive are near-duplicates.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from svs_model.camera import Camera, kitti_default_camera
+from svs_model.data.checks import check_index, read_rectified_pair
+from svs_model.data.sample import StereoSample
+from svs_model.errors import SVSError
+
+IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".ppm", ".bmp")
+# (left folder, right folder) pairs of the KITTI-style layouts, checked in this order.
+FOLDER_PAIRS = (("image_02", "image_03"), ("image_2", "image_3"), ("colored_0", "colored_1"),
+                ("left", "right"))
+KARLSRUHE_LEFT = re.compile(r"^I1_(\d+)\.(png|jpg)$", re.I)
+
+
+@dataclass(frozen=True)
+class PairPaths:
+    """One pair on disk: left / right image paths and the sequence it belongs to."""
+
+    left: Path
+    right: Path
+    sequence: str
+
+
+def _images(folder: Path) -> list[Path]:
+    return sorted(p for p in folder.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES and p.is_file())
+
+
+def _pairs_in(folder: Path, sequence: str) -> list[PairPaths]:
+    """Pairs of ``folder`` itself (one layout), [] when it holds none. A left image whose
+    right view is missing is an error naming the file."""
+    def match(lefts: list[Path], right_of) -> list[PairPaths]:
+        out = []
+        for left in lefts:
+            right = right_of(left)
+            if not right.is_file():
+                raise SVSError(f"{left}: right view {right} is missing")
+            out.append(PairPaths(left, right, sequence))
+        return out
+
+    names = {p.name for p in folder.iterdir()}
+    karlsruhe = [p for p in _images(folder) if KARLSRUHE_LEFT.match(p.name)]
+    if karlsruhe:
+        return match(karlsruhe, lambda p: p.with_name("I2_" + p.name[3:]))
+    for lname, rname in FOLDER_PAIRS:
+        ldir, rdir = folder / lname, folder / rname
+        if ldir.is_dir():
+            if not rdir.is_dir():
+                raise SVSError(f"{ldir}: the right-view folder {rdir} is missing")
+            if (ldir / "data").is_dir():
+                ldir, rdir = ldir / "data", rdir / "data"
+            return match(_images(ldir), lambda p, rdir=rdir: rdir / p.name)
+    for suffix in IMAGE_SUFFIXES:
+        if f"left{suffix}" in names:
+            return match([folder / f"left{suffix}"], lambda p: p.with_name("right" + p.suffix))
+    return []
+
+
+def discover_pairs(root: str | os.PathLike) -> list[PairPaths]:
+    """Every pair under ``root`` (recursively), sorted by sequence then frame name."""
+    root = Path(root)
+    if not root.is_dir():
+        raise SVSError(f"{root}: real-pairs folder not found")
+    pairs: list[PairPaths] = []
+    taken: set[Path] = set()
+    for folder in sorted([root, *(p for p in root.rglob("*") if p.is_dir())]):
+        if any(t in folder.parents for t in taken):
+            continue  # the image folders of a layout already read
+        found = _pairs_in(folder, folder.relative_to(root).as_posix() if folder != root else root.name)
+        if found:
+            pairs += found
+            taken.add(folder)
+    if not pairs:
+        raise SVSError(f"{root}: no stereo pairs found (expected I1_/I2_, image_02/image_03, "
+                       "image_2/image_3, colored_0/colored_1, left/right)")
+    return pairs
+
+
+def _calib_file(folder: Path) -> Path | None:
+    for base in (folder, folder.parent):
+        for name in ("calib.txt", "calib_cam_to_cam.txt", "camera.json"):
+            if (base / name).is_file():
+                return base / name
+    return None
+
+
+def read_rectified_calib(path: Path, width: int, height: int) -> Camera:
+    """The left camera of a calibration file for a ``width`` x ``height`` image.
+
+    Karlsruhe ``calib.txt``: the images are the rectified ROI crops, so ``P1_roi`` /
+    ``P2_roi`` (when present) give fx, cx, cy and baseline = -P2[0, 3] / fx.
+    """
+    from svs_model.data.calib import camera_from_calib, read_key_values
+
+    if path.name == "calib.txt":
+        kv = read_key_values(path)
+        for left_key, right_key in (("P1_roi", "P2_roi"), ("P1", "P2")):
+            if left_key in kv and right_key in kv and "P_rect_02" not in kv and "P0" not in kv:
+                try:
+                    p1 = np.array(kv[left_key].split(), np.float64).reshape(3, 4)
+                    p2 = np.array(kv[right_key].split(), np.float64).reshape(3, 4)
+                except ValueError:
+                    raise SVSError(f"{path}: {left_key}/{right_key} are not 3x4 matrices") from None
+                fx, fy = p1[0, 0], p1[1, 1]
+                baseline = -p2[0, 3] / fx if fx else 0.0
+                if not (np.isfinite([fx, fy, baseline]).all() and fx > 0 and fy > 0 and baseline > 0):
+                    raise SVSError(f"{path}: focal length and baseline must be finite and positive")
+                return Camera(fx=float(fx), fy=float(fy), cx=float(p1[0, 2]), cy=float(p1[1, 2]),
+                              baseline_m=float(baseline), width=width, height=height)
+    return camera_from_calib(path, width, height)
+
+
+class RealPairsDataset:
+    """Rectified pairs under one or more roots, as ``StereoSample`` without ground truth.
+
+    Args:
+        roots: folders searched recursively (see the module docstring for the layouts).
+        split: ``"all"``, ``"train"`` or ``"val"``: ``val`` is the last ``val_fraction``
+            of every sequence with at least ``min_val_sequence`` frames (frame range, not
+            random), ``train`` the rest.
+    """
+
+    def __init__(self, roots: str | os.PathLike | list, split: str = "all", val_fraction: float = 0.15,
+                 min_val_sequence: int = 8):
+        if split not in ("all", "train", "val"):
+            raise SVSError(f"real pairs: split must be all, train or val, got {split!r}")
+        roots = [roots] if isinstance(roots, (str, os.PathLike)) else list(roots)
+        by_seq: dict[str, list[PairPaths]] = {}
+        for root in roots:
+            for p in discover_pairs(root):
+                by_seq.setdefault(f"{Path(root).name}/{p.sequence}", []).append(p)
+        self.pairs: list[PairPaths] = []
+        for seq in sorted(by_seq):
+            frames = by_seq[seq]
+            n_val = int(round(len(frames) * val_fraction)) if len(frames) >= min_val_sequence else 0
+            cut = len(frames) - n_val
+            self.pairs += {"all": frames, "train": frames[:cut], "val": frames[cut:]}[split]
+        if not self.pairs:
+            raise SVSError(f"real pairs: the {split!r} split of {', '.join(map(str, roots))} is empty")
+        self.ids = [f"{p.sequence}/{p.left.stem}" for p in self.pairs]
+        self._cameras: dict[tuple[Path, int, int], tuple[Camera, str]] = {}
+
+    def __len__(self) -> int:
+        return len(self.pairs)
+
+    def camera(self, index: int, width: int, height: int) -> tuple[Camera, str]:
+        """(camera, where it came from) of pair ``index`` at ``width`` x ``height``."""
+        folder = self.pairs[index].left.parent
+        key = (folder, width, height)
+        if key not in self._cameras:
+            calib = _calib_file(folder) or (_calib_file(folder.parent) if folder.name == "data" else None)
+            if calib is not None:
+                self._cameras[key] = (read_rectified_calib(calib, width, height), str(calib))
+            else:
+                self._cameras[key] = (kitti_default_camera(width, height), "kitti-default")
+        return self._cameras[key]
+
+    def __getitem__(self, index: int) -> StereoSample:
+        index = check_index(index, len(self))
+        p = self.pairs[index]
+        left, right = read_rectified_pair(p.left, p.right)
+        h, w = left.shape[:2]
+        camera, camera_source = self.camera(index, w, h)
+        return StereoSample(left=left, right=right, camera=camera, source_id=self.ids[index],
+                            meta={"dataset": "real-pairs", "left_path": str(p.left),
+                                  "right_path": str(p.right), "camera_source": camera_source})
