@@ -49,11 +49,21 @@ def make_cloud(depth_m: np.ndarray, camera: Camera, image_rgb: np.ndarray,
     return Cloud(pts, cols, idx)
 
 
+MIN_VOXEL_M = 1e-6  # smaller is no downsampling at all, and open3d may not index it
+
+
 def voxel_downsample(cloud: Cloud, voxel_m: float) -> Cloud:
     """open3d's voxel grid filter: points and colours averaged per voxel (the output points
     stand for several pixels, so their pixel index is -1)."""
-    if voxel_m <= 0 or len(cloud) == 0:
+    if not np.isfinite(voxel_m) or voxel_m < 0:
+        raise SVSError(f"--voxel: expected a finite size >= 0 m, got {voxel_m}")
+    if voxel_m == 0 or len(cloud) == 0:
         return cloud
+    # open3d indexes voxels with 32-bit ints and throws past that; say it as an option error
+    extent = float((cloud.points.max(axis=0) - cloud.points.min(axis=0)).max())
+    if voxel_m * 2**30 < extent:  # 2x margin under open3d's int32 bound
+        raise SVSError(f"--voxel: {voxel_m:g} m is too small for a cloud {extent:.3g} m across; use "
+                       f"at least {extent / 2**30:.2g} m, or 0 to keep every point")
     down = _to_o3d(cloud).voxel_down_sample(float(voxel_m))
     pts = np.asarray(down.points, dtype=np.float32)
     cols = np.clip(np.round(np.asarray(down.colors) * 255.0), 0, 255).astype(np.uint8)

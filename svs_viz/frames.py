@@ -237,6 +237,9 @@ def read_gt(path: Path, camera: Camera, width: int, height: int) -> tuple[np.nda
     else:
         raise SVSError(f"{path}: ground truth must be .png (KITTI disparity), .pfm or .npy (depth m)")
     if disp.shape != (height, width):
+        print(f"warning: {path}: ground truth is {disp.shape[1]}x{disp.shape[0]}, the image "
+              f"{width}x{height}; resized (nearest, disparity scaled by the width ratio)",
+              file=sys.stderr)
         valid = resize_disparity(valid.astype(np.float32), width, height) > 0
         disp = resize_disparity(disp, width, height) * valid
     return disp.astype(np.float32), valid
@@ -265,8 +268,11 @@ def load_frame(source: FrameSource, camera_spec: CameraSpec) -> Frame:
 def open_pipeline(checkpoint: str | None):
     """``svs_model.load_pipeline`` with a hint on how to get the shipped checkpoint."""
     from svs_model import load_pipeline
+    from svs_model.pipeline import require_parts
 
     try:
+        # the viewers always run svs mode: a stage checkpoint would show random-weight output
+        require_parts("svs", checkpoint, option="the viewers run mode", hint="give an e2e checkpoint")
         # a user checkpoint brings its own preset; the default is the shipped tiny one
         return load_pipeline(checkpoint, preset=None) if checkpoint else load_pipeline()
     except SVSError as e:

@@ -15,13 +15,14 @@ Entity layout (all under the recording root):
 
 from __future__ import annotations
 
+import contextlib
 import os
 import shutil
 import socket
 import subprocess
 import sys
 import tempfile
-from collections.abc import Iterable
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -204,14 +205,50 @@ def port_is_free(host: str, port: int) -> bool:
     return True
 
 
+def check_ports_free(host: str, web_port: int, grpc_port: int) -> None:
+    """SVSError naming the port when either of the two is taken (or they are the same)."""
+    if web_port == grpc_port:
+        raise SVSError(f"--web-port and --grpc-port must differ (both are {web_port})")
+    for what, option, port in (("--web-port", "--web-port", web_port), ("gRPC", "--grpc-port", grpc_port)):
+        if not port_is_free(host, port):
+            other = port + 10 if port + 10 <= 65535 else port - 10
+            raise SVSError(f"port {port} ({what}) on {host} is in use; pick another "
+                           f"(e.g. {option} {other})")
+
+
+@contextlib.contextmanager
+def exit_on_signals(signals: tuple[str, ...] = ("SIGTERM", "SIGHUP")) -> Iterator[None]:
+    """Within the block, SIGTERM / SIGHUP raise ``SystemExit(128 + signal number)`` (143 /
+    129), so ``finally`` blocks and atexit handlers run: a plain SIGTERM would end the
+    process without them and leave the viewer child and the temp folder behind. SIGINT
+    already raises KeyboardInterrupt (exit 130). Main thread only; other threads no-op."""
+    import signal
+    import threading
+
+    def handler(signum, _frame):
+        print(f"stopping ({signal.Signals(signum).name})", file=sys.stderr)
+        raise SystemExit(128 + signum)
+
+    old = {}
+    if threading.current_thread() is threading.main_thread():
+        for name in signals:
+            if hasattr(signal, name):
+                sig = getattr(signal, name)
+                old[sig] = signal.signal(sig, handler)
+    try:
+        yield
+    finally:
+        for sig, previous in old.items():
+            signal.signal(sig, previous)
+
+
 def serve_rrd(rrd: Path, host: str = "127.0.0.1", web_port: int = 9090, grpc_port: int = 9876,
               wait: bool = True) -> subprocess.Popen:
     """Serve ``rrd`` in rerun's web viewer on ``host`` (the rerun CLI binds both its HTTP and
-    gRPC ports there). Blocks until Ctrl+C when ``wait``; returns the process otherwise."""
-    for what, port in (("--web-port", web_port), ("gRPC", grpc_port)):
-        if not port_is_free(host, port):
-            raise SVSError(f"port {port} ({what}) on {host} is in use; pick another "
-                           f"(e.g. --web-port {web_port + 10})")
+    gRPC ports there). Blocks until Ctrl+C / SIGTERM / SIGHUP when ``wait`` (the viewer is
+    stopped on every way out and the interrupt propagates: exit 130 / 143 / 129); returns
+    the process otherwise."""
+    check_ports_free(host, web_port, grpc_port)
     cmd = [sys.executable, "-m", "rerun", "--serve-web", "--bind", host,
            "--web-viewer-port", str(web_port), "--port", str(grpc_port), str(rrd)]
     env = dict(os.environ, RERUN_ANALYTICS="false")
@@ -223,10 +260,15 @@ def serve_rrd(rrd: Path, host: str = "127.0.0.1", web_port: int = 9090, grpc_por
     print(f"rerun web viewer: {url}  (Ctrl+C to stop)", file=sys.stderr)
     if not wait:
         return proc
-    try:
-        proc.wait()
-    except KeyboardInterrupt:
-        stop_server(proc)
+    with exit_on_signals():
+        try:
+            proc.wait()
+        finally:
+            stop_server(proc)
+    if proc.returncode not in (0, -15):
+        err = (proc.stderr.read() if proc.stderr else b"").decode(errors="replace").strip()
+        last = err.splitlines()[-1] if err else f"exit code {proc.returncode}"
+        raise SVSError(f"rerun's web viewer stopped by itself ({last})")
     return proc
 
 
