@@ -1,5 +1,10 @@
-"""Point clouds to disk through open3d (.ply / .pcd): metres in the camera frame (OpenCV:
-x right, y down, z forward), colours from the input image or a depth colour map."""
+"""Point clouds (.ply / .pcd) and depth-grid meshes (.glb) to disk through open3d.
+
+Clouds are metres in the camera frame (OpenCV: x right, y down, z forward), colours from
+the input image or a depth colour map. Meshes triangulate neighbouring pixels of the depth
+grid, never across a depth discontinuity, and are written in glTF's axes (x right, y up,
+z towards the viewer: the OpenCV frame turned 180 degrees about x), so a glTF viewer opens
+them as the camera saw the scene."""
 
 from __future__ import annotations
 
@@ -16,7 +21,10 @@ from svs_model.io_utils import atomic_path
 from svs_viz.panels import depth_panel
 
 CLOUD_SUFFIXES = (".ply", ".pcd")
+MESH_SUFFIXES = (".glb",)
 COLOUR_MODES = ("rgb", "depth")
+MAX_MESH_VERTICES = 250_000   # the grid is subsampled to stay under this (a ~10 MB .glb)
+OPENCV_TO_GLTF = np.array([1.0, -1.0, -1.0], np.float32)
 
 
 @dataclass
@@ -37,12 +45,17 @@ def depth_colours(depth_m: np.ndarray, depth_cap_m: float) -> np.ndarray:
 
 
 def make_cloud(depth_m: np.ndarray, camera: Camera, image_rgb: np.ndarray,
-               depth_cap_m: float = 80.0, colour: str = "rgb", stride: int = 1) -> Cloud:
-    """Back-project ``depth_m`` (H, W) into a coloured cloud of the pixels within the cap."""
+               depth_cap_m: float = 80.0, colour: str = "rgb", stride: int = 1,
+               keep: np.ndarray | None = None) -> Cloud:
+    """Back-project ``depth_m`` (H, W) into a coloured cloud of the pixels within the cap
+    (and in ``keep``, (H, W) bool, when given). Pixels without a finite positive depth
+    (0, NaN, +inf = beyond any depth) are never points."""
     if colour not in COLOUR_MODES:
         raise SVSError(f"--colour must be one of {', '.join(COLOUR_MODES)}, got {colour!r}")
     if depth_cap_m <= 0:
         raise SVSError(f"--depth-cap must be positive, got {depth_cap_m}")
+    if keep is not None:
+        depth_m = np.where(keep, depth_m, np.nan)
     pts, cols, idx = point_cloud(depth_m, camera, image_rgb, depth_cap_m=depth_cap_m, stride=stride)
     if colour == "depth":
         cols = depth_colours(pts[:, 2], depth_cap_m)
@@ -104,3 +117,106 @@ def read_cloud(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray]:
     pcd = o3d.io.read_point_cloud(str(path))
     cols = np.clip(np.round(np.asarray(pcd.colors) * 255.0), 0, 255).astype(np.uint8)
     return np.asarray(pcd.points), cols
+
+
+@dataclass
+class Mesh:
+    """A triangulated depth grid. vertices (N, 3) float32 metres, OpenCV camera frame;
+    colours (N, 3) uint8 (the pixels' colours); triangles (M, 3) int32 vertex indices,
+    wound counter-clockwise seen from the camera; pixel_index (N,) flat image index."""
+
+    vertices: np.ndarray
+    colours: np.ndarray
+    triangles: np.ndarray
+    pixel_index: np.ndarray
+
+    def __len__(self) -> int:
+        return int(self.triangles.shape[0])
+
+
+def mesh_stride(height: int, width: int, max_vertices: int = MAX_MESH_VERTICES) -> int:
+    """Grid step in px that keeps a (height, width) grid under ``max_vertices``."""
+    import math
+
+    return max(1, math.ceil(math.sqrt(height * width / max(max_vertices, 1))))
+
+
+def depth_mesh(depth_m: np.ndarray, camera: Camera, image_rgb: np.ndarray,
+               disparity_px: np.ndarray, keep: np.ndarray | None = None,
+               depth_cap_m: float = 80.0, edge_threshold: float = 1.0,
+               native_width: int | None = None,
+               max_vertices: int = MAX_MESH_VERTICES) -> Mesh:
+    """Triangulate the depth grid: each cell of 2 x 2 neighbouring grid pixels gives two
+    triangles, and a triangle is kept only when its three pixels have a depth within
+    (0, ``depth_cap_m``], lie in ``keep`` and differ in disparity by at most what a surface
+    with ``edge_threshold`` px/px of disparity gradient allows (so no triangle spans a
+    depth discontinuity, even where the grid steps over the flying pixels between).
+
+    Args:
+        depth_m, disparity_px: (H, W) metres and px of the same method. keep: (H, W) bool.
+        edge_threshold: px of disparity per px (<= 0: the default of ``svs_viz.clean``,
+            a mesh never bridges a discontinuity).
+        native_width: columns of the network output the disparity was upsampled from.
+    Returns:
+        The mesh of the kept triangles (only the vertices they use).
+    """
+    from svs_model.geometry import backproject
+    from svs_viz.clean import DEFAULT_EDGE_PX_PER_PX, native_step
+
+    if depth_cap_m <= 0:
+        raise SVSError(f"--depth-cap must be positive, got {depth_cap_m}")
+    z = np.asarray(depth_m, np.float32)
+    h, w = z.shape
+    s = mesh_stride(h, w, max_vertices)
+    ok = np.isfinite(z) & (z > 0) & (z <= depth_cap_m)
+    if keep is not None:
+        ok &= np.asarray(keep, bool)
+    tau = edge_threshold if edge_threshold > 0 else DEFAULT_EDGE_PX_PER_PX
+    # a diagonal neighbour is s px away on both axes; the native step covers upsampling steps
+    jump = tau * 2 * max(s, native_step(w, native_width))
+    vs, us = np.arange(0, h, s), np.arange(0, w, s)
+    grid_ok = ok[np.ix_(vs, us)]
+    grid_d = np.asarray(disparity_px, np.float32)[np.ix_(vs, us)]
+    gh, gw = grid_ok.shape
+    ids = np.arange(gh * gw).reshape(gh, gw)
+    a, b = ids[:-1, :-1].ravel(), ids[:-1, 1:].ravel()     # top-left, top-right
+    c, e = ids[1:, :-1].ravel(), ids[1:, 1:].ravel()       # bottom-left, bottom-right
+    # (a, c, b): counter-clockwise as the camera sees it (v grows downwards)
+    tris = np.concatenate([np.stack([a, c, b], 1), np.stack([b, c, e], 1)])
+    flat_ok, flat_d = grid_ok.ravel(), grid_d.ravel()
+    t_ok = flat_ok[tris].all(axis=1)
+    td = flat_d[tris]
+    t_ok &= (td.max(axis=1) - td.min(axis=1)) <= jump
+    tris = tris[t_ok]
+    used = np.unique(tris)
+    remap = np.full(gh * gw, -1, np.int64)
+    remap[used] = np.arange(used.size)
+    gv, gu = np.divmod(used, gw)
+    pix = vs[gv] * w + us[gu]
+    pts = backproject(z, camera).reshape(-1, 3)[pix]
+    cols = np.asarray(image_rgb, np.uint8).reshape(-1, 3)[pix]
+    return Mesh(pts.astype(np.float32), cols, remap[tris].astype(np.int32), pix.astype(np.int64))
+
+
+def write_mesh(path: str | os.PathLike, mesh: Mesh) -> Path:
+    """Write ``mesh`` as a binary glTF (.glb) through open3d, atomically, in glTF's axes
+    (see the module docstring), per-vertex colours. Returns the path."""
+    import open3d as o3d
+
+    path = Path(path)
+    if path.suffix.lower() not in MESH_SUFFIXES:
+        raise SVSError(f"{path}: a mesh is written as .glb")
+    if len(mesh) == 0:
+        raise SVSError(f"{path}: the mesh is empty (no pixel within the depth cap)")
+    m = o3d.geometry.TriangleMesh()
+    m.vertices = o3d.utility.Vector3dVector((mesh.vertices * OPENCV_TO_GLTF).astype(np.float64))
+    m.triangles = o3d.utility.Vector3iVector(mesh.triangles.astype(np.int32))
+    m.vertex_colors = o3d.utility.Vector3dVector(mesh.colours.astype(np.float64) / 255.0)
+    m.compute_vertex_normals()
+    with atomic_path(path) as tmp:
+        # atomic_path's temp name must keep the suffix: open3d picks the format from it
+        if not o3d.io.write_triangle_mesh(str(tmp), m, write_ascii=False, compressed=False,
+                                          write_vertex_normals=True, write_vertex_colors=True,
+                                          print_progress=False):
+            raise SVSError(f"{path}: open3d could not write the mesh")
+    return path

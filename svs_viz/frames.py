@@ -36,6 +36,7 @@ STEREO = "stereo (real right view)"
 SGBM = "OpenCV SGBM"
 GROUND_TRUTH = "ground truth"
 METHODS = (SVS, PRIMITIVE, STEREO, SGBM, GROUND_TRUTH)
+HOLEY_METHODS = (SGBM, GROUND_TRUTH)   # pixels without an estimate, not "infinitely far"
 
 
 @dataclass(frozen=True)
@@ -118,11 +119,33 @@ class FrameResult:
         return [m for m in METHODS if m in self.disparities]
 
     def depth_m(self, method: str = SVS) -> np.ndarray:
-        """(H, W) float32 metres of ``method`` (0 where it has no estimate)."""
+        """(H, W) float32 metres of ``method``: +inf where a network says disparity <= 0
+        (beyond any depth: the sky), NaN where a method with holes (SGBM, GT) has none."""
         cam = self.frame.camera
-        depth = disparity_to_depth(self.disparities[method], cam.fx, cam.baseline_m)
-        depth[~self.valid[method]] = 0.0
+        disp = self.disparities[method]
+        depth = disparity_to_depth(disp, cam.fx, cam.baseline_m)
+        invalid = ~self.valid[method] | ~(np.isfinite(depth) & (depth > 0))
+        depth[invalid] = np.nan if method in HOLEY_METHODS else np.inf
         return depth
+
+    def native_width(self, method: str) -> int | None:
+        """Columns of the network output ``method``'s disparity was upsampled (nearest)
+        from; None for full-resolution maps (SGBM, GT)."""
+        w_vsn = self.prediction.net_size_wh[0] or self.prediction.prob_volume.shape[2]
+        if method == PRIMITIVE:
+            return w_vsn
+        if method in (SVS, STEREO):
+            return 2 * w_vsn   # the SMN runs at twice the VSN size
+        return None
+
+    def keep(self, method: str, edge_threshold: float, max_entropy_nats: float | None = None,
+             ) -> np.ndarray:
+        """(H, W) bool pixels of ``method`` worth a 3D point (``svs_viz.clean.keep_mask``)."""
+        from svs_viz.clean import keep_mask
+
+        entropy = None if max_entropy_nats is None else self.entropy()
+        return keep_mask(self.depth_m(method), self.disparities[method], self.valid[method],
+                         edge_threshold, self.native_width(method), entropy, max_entropy_nats)
 
 
 # ---------------------------------------------------------------- discovering inputs

@@ -98,7 +98,7 @@ def frame_metrics(result: FrameResult, depth_cap_m: float) -> dict[str, dict[str
         return {}
     gt, valid = result.frame.gt_disparity_px, result.frame.gt_valid
     cam = result.frame.camera
-    gt_depth = disparity_to_depth(gt, cam.fx, cam.baseline_m) * valid
+    gt_depth = np.where(valid, disparity_to_depth(gt, cam.fx, cam.baseline_m), 0.0)
     out: dict[str, dict[str, float]] = {"d1_all": {}, "abs_rel": {}}
     if not valid.any():
         return {}
@@ -107,7 +107,8 @@ def frame_metrics(result: FrameResult, depth_cap_m: float) -> dict[str, dict[str
             continue
         slug = METHOD_SLUGS.get(method, method)
         out["d1_all"][slug] = d1_all(disp, gt, valid)
-        pred_depth = np.clip(result.depth_m(method), 1e-3, depth_cap_m)
+        # the protocol clamps: no estimate (NaN) counts as the nearest depth, +inf as the cap
+        pred_depth = np.clip(np.nan_to_num(result.depth_m(method), nan=1e-3), 1e-3, depth_cap_m)
         if ((gt_depth > 1e-3) & (gt_depth < depth_cap_m)).any():
             out["abs_rel"][slug] = depth_metrics(gt_depth, pred_depth, 1e-3, depth_cap_m,
                                                  crop=None)["abs_rel"]

@@ -12,8 +12,10 @@ from viz_fakes import FakePipeline, peak_disparity, textured_image
 
 from svs_model.camera import kitti_default_camera
 from svs_model.errors import SVSError
+from svs_viz.clean import upsample_nearest
 from svs_viz.export import read_cloud
 from svs_viz.frames import GROUND_TRUTH, SVS, Frame, compute_methods
+from svs_viz.panels import LEGEND_HEIGHT
 from svs_viz.viser_app import Explorer, check_port_free, start_server
 
 H, W = 96, 320
@@ -61,13 +63,16 @@ def test_channel_slider_changes_slice(app):
     a = app.slice_image.image.copy()
     app.channel.value = 9
     b = app.slice_image.image.copy()
-    assert a.shape == (NET_WH[1], NET_WH[0], 3)
+    # the slice is shown at the input's size and aspect, its colour bar below
+    assert a.shape == (H + LEGEND_HEIGHT, W, 3)
     assert not np.array_equal(a, b)
-    # magenta winners are exactly the pixels whose peak rounds to channel 9
-    winners = np.all(b == (255, 0, 255), axis=-1)
-    expect = app.result.argmax() == 9
+    # magenta winners are exactly the pixels whose peak rounds to channel 9 (upsampled)
+    winners = np.all(b[:H] == (255, 0, 255), axis=-1)
+    expect = upsample_nearest((app.result.argmax() == 9).astype(np.uint8), W, H) > 0
     np.testing.assert_array_equal(winners, expect)
     assert expect.any()
+    # the legend names what the slice shows, in px of the input
+    assert not np.array_equal(a[H:], b[H:])
 
 
 def test_depth_cap_filters_cloud(app):
