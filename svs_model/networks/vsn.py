@@ -36,6 +36,16 @@ def vgg_to_rgb01(x: torch.Tensor) -> torch.Tensor:
     return ((x + mean) / 255.0).flip(1)
 
 
+def channel_softmax(logits: torch.Tensor) -> torch.Tensor:
+    """Softmax over dim 1 of (B, D, H, W). While exporting to ONNX it is spelled out as
+    exp(x - max) / sum: ONNX Runtime's Softmax over a non-last axis transposes the volume
+    twice (3x slower at the paper's 65 x 192 x 640); the numbers are the same."""
+    if torch.onnx.is_in_onnx_export():
+        e = torch.exp(logits - logits.amax(dim=1, keepdim=True))
+        return e / e.sum(dim=1, keepdim=True)
+    return torch.softmax(logits, dim=1)
+
+
 class FcTop(nn.Module):
     """The paper's pool5 branch: fc + ReLU + dropout, fc + ReLU + dropout, fc -> reshape.
 
@@ -118,7 +128,7 @@ class ViewSynthesisNet(nn.Module):
             logits = last(x).contiguous()
         else:
             logits = F.conv2d(x.contiguous(), last.weight.contiguous(), last.bias, padding=1)
-        return torch.softmax(logits.float(), dim=1)
+        return channel_softmax(logits.float())
 
     def forward(self, left01: torch.Tensor) -> dict[str, torch.Tensor]:
         self.check_input(left01)

@@ -203,9 +203,33 @@ def correlation1d(
     _check_inputs(left, right, max_displacement)
     d_min = -max_displacement if symmetric else 0
     num_disp = max_displacement - d_min + 1
+    if torch.onnx.is_in_onnx_export():  # (before the tiling: traced sizes are tensors)
+        return correlation1d_export_form(left, right, max_displacement, symmetric)
     width = left.shape[-1]
     if tile is None:
         tile = default_tile(width, num_disp)
     elif not isinstance(tile, int) or tile < 1:
         raise SVSError(f"correlation1d: tile must be a positive int, got {tile!r}")
     return _Correlation1d.apply(left, right, d_min, max_displacement, min(tile, width))
+
+
+def correlation1d_export_form(
+    left: torch.Tensor, right: torch.Tensor, max_displacement: int = 40, symmetric: bool = True
+) -> torch.Tensor:
+    """The same correlation from standard operators only (Pad, Slice, Mul, ReduceMean,
+    Concat), what ``correlation1d`` runs while ``torch.onnx.export`` traces it.
+
+    Shapes as ``correlation1d``: (B, C, H, W) twice -> (B, K, H, W). One shifted product
+    per displacement: K products of C x H x W, against a batched matmul's H x W x W x C
+    (more arithmetic for every preset, whose W exceeds K), and no gather of a band.
+    Forward only.
+    """
+    d_min = -max_displacement if symmetric else 0
+    width = left.shape[-1]
+    # padded column p holds right column p - max_displacement (zero outside the image)
+    padded = torch.nn.functional.pad(right, (max_displacement, max_displacement))
+    channels = [
+        (left * padded[..., max_displacement - d : max_displacement - d + width]).mean(1, keepdim=True)
+        for d in range(d_min, max_displacement + 1)
+    ]
+    return torch.cat(channels, 1)

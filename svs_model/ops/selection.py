@@ -112,7 +112,28 @@ def selection(prob: torch.Tensor, image: torch.Tensor, padding: str = "zeros") -
         ``prob`` and ``image``; the backward pass saves only the two inputs.
     """
     _check_inputs(prob, image, padding)
+    if torch.onnx.is_in_onnx_export():
+        return selection_export_form(prob, image, padding)
     return _Selection.apply(prob, image, padding)
+
+
+def selection_export_form(prob: torch.Tensor, image: torch.Tensor, padding: str = "zeros") -> torch.Tensor:
+    """The same sum from standard operators only (Pad, Slice, Mul, Add), what ``selection``
+    runs while ``torch.onnx.export`` traces it (an autograd.Function has no ONNX form).
+
+    Shapes as ``selection``: prob (B, D, H, W), image (B, C, H, W) -> (B, C, H, W).
+    Forward only: autograd through it would save D shifted copies.
+    """
+    num_disp, width = prob.shape[1], image.shape[-1]
+    if num_disp > 1:
+        mode = "constant" if padding == "zeros" else "replicate"
+        padded = torch.nn.functional.pad(image, (0, num_disp - 1), mode=mode)
+    else:
+        padded = image
+    right = prob[:, :1] * image
+    for d in range(1, num_disp):
+        right = right + prob[:, d : d + 1] * padded[..., d : d + width]
+    return right
 
 
 def primitive_disparity(prob: torch.Tensor) -> torch.Tensor:
