@@ -76,6 +76,7 @@ class StageRecipe:
     num_workers: int = 0
     log_every: int = 10
     ckpt_every: int = 200
+    ckpt_minutes: float = 5.0  # also save the resumable state this often (wall clock)
     sample_every: int = 200
     crop_wh: tuple[int, int] | None = None
     augment: float = 0.0
@@ -111,7 +112,7 @@ class Recipe:
 
 
 _PAPER_SGD_WD = 5e-4
-REAL_SMN_STEPS, REAL_VSN_STEPS, REAL_E2E_STEPS = 6000, 2000, 1500
+REAL_SMN_STEPS, REAL_VSN_STEPS, REAL_E2E_STEPS = 3500, 1500, 1200
 
 RECIPES: dict[str, Recipe] = {
     "paper": Recipe(
