@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from svs_model.io_utils import write_image_rgb
+from svs_viz.clean import DEFAULT_EDGE_PX_PER_PX
 from svs_viz.frames import SVS, Frame, FrameResult, compute_methods
 from svs_viz.panels import frame_panels
 
@@ -28,6 +29,12 @@ class DemoOutputs:
     panels: list[Path] = field(default_factory=list)
     results: list[FrameResult] = field(default_factory=list)
     seconds: float = 0.0
+    pipeline: object | None = None   # kept so the viewer can take uploads
+
+
+def progress(line: str) -> None:
+    """A start-up progress line on stderr (stdout keeps the results)."""
+    print(line, file=sys.stderr, flush=True)
 
 
 def demo_frames(scenes=DEMO_SCENES, size_wh: tuple[int, int] = DEMO_SIZE_WH) -> list[Frame]:
@@ -46,19 +53,28 @@ def demo_frames(scenes=DEMO_SCENES, size_wh: tuple[int, int] = DEMO_SIZE_WH) -> 
 def run_demo(out_dir: Path, checkpoint: str | None = None, depth_cap_m: float = 80.0,
              scenes=DEMO_SCENES, size_wh: tuple[int, int] = DEMO_SIZE_WH, pipeline=None) -> DemoOutputs:
     """Predict every demo scene and write ``out_dir``/{svs_demo.rrd, <scene>.ply, panels/*.png}."""
+    from tqdm import tqdm
+
     from svs_viz.export import make_cloud, voxel_downsample, write_cloud
     from svs_viz.frames import open_pipeline
     from svs_viz.rerun_log import LogSettings, write_rrd
 
     t0 = time.perf_counter()
     out_dir = Path(out_dir)
-    pipeline = pipeline if pipeline is not None else open_pipeline(checkpoint)
-    results = [compute_methods(pipeline, f) for f in demo_frames(scenes, size_wh)]
+    if pipeline is None:
+        progress("svs demo: loading the model ...")
+        pipeline = open_pipeline(checkpoint)
+    progress(f"svs demo: rendering {len(scenes)} SVS-Synth scenes ...")
+    frames = demo_frames(scenes, size_wh)
+    results = [compute_methods(pipeline, f)
+               for f in tqdm(frames, desc="svs demo: predicting", unit="frame", file=sys.stderr)]
     outputs = DemoOutputs(out_dir, out_dir / "svs_demo.rrd", out_dir / f"{results[0].frame.name}.ply",
-                          results=results)
+                          results=results, pipeline=pipeline)
+    progress(f"svs demo: writing {outputs.rrd.name}, the cloud and the panel PNGs ...")
     write_rrd(results, outputs.rrd, LogSettings(depth_cap_m=depth_cap_m))
     first = results[0]
-    cloud = make_cloud(first.depth_m(SVS), first.frame.camera, first.frame.image, depth_cap_m=depth_cap_m)
+    cloud = make_cloud(first.depth_m(SVS), first.frame.camera, first.frame.image, depth_cap_m=depth_cap_m,
+                       keep=first.keep(SVS, DEFAULT_EDGE_PX_PER_PX))
     if len(cloud):
         write_cloud(outputs.ply, voxel_downsample(cloud, 0.05))
     else:  # e.g. untrained weights predicting no disparity: the rest is still worth writing

@@ -319,8 +319,8 @@ class Explorer:
         with gui.add_folder("Frame"):
             self.frame_md = gui.add_markdown("")
             self.frame_pick = gui.add_dropdown("frame", self.names or ["-"], initial_value=self.names[0])
-            self.nav = gui.add_button_group("frame", ("previous", "next"),
-                                            disabled=self.num_frames < 2)
+            # never disabled: uploads add frames (and viser cannot disable button groups)
+            self.nav = gui.add_button_group("frame", ("previous", "next"))
             self.method = gui.add_dropdown("method", list(self.result.methods), initial_value=SVS)
             self.busy = gui.add_progress_bar(100.0, animated=True, visible=False)
             self.note_md = gui.add_markdown("")
@@ -460,7 +460,6 @@ class Explorer:
                 self.frame_pick.options = names
             if self.frame_pick.value != names[self.index]:
                 self.frame_pick.value = names[self.index]
-            self.nav.disabled = self.frame_count < 2
             methods = self.result.methods
             self.method.options = methods
             if self.method.value not in methods:

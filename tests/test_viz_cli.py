@@ -145,3 +145,18 @@ def test_run_demo_writes_everything(tmp_path):
         assert f"synth_driving_000_{panel}.png" in names
     pts, _ = read_cloud(out.ply)
     assert len(pts) > 0 and pts[:, 2].max() <= 80.0
+
+
+def test_export_writes_a_glb_mesh(tmp_path, folder, fake_pipeline):
+    trimesh = pytest.importorskip("trimesh")
+    out = tmp_path / "m.glb"
+    result = runner.invoke(app, ["export", str(folder / "000000.png"), "--out", str(out),
+                                 "--edge-threshold", "1.0"])
+    assert result.exit_code == 0, result.output
+    nv = int(result.output.split(": ")[1].split(" vertices")[0])
+    nt = int(result.output.split("vertices, ")[1].split(" triangles")[0])
+    g = next(iter(trimesh.load(out).geometry.values()))
+    assert g.vertices.shape == (nv, 3) and g.faces.shape == (nt, 3) and nt > 0
+    assert (g.vertices[:, 2] < 0).all()    # glTF axes: the camera looks down -z
+    bad = runner.invoke(app, ["export", str(folder / "000000.png"), "--out", str(tmp_path / "m.obj")])
+    assert isinstance(bad.exception, SVSError) and ".glb" in str(bad.exception)

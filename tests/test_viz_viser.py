@@ -180,3 +180,161 @@ def test_port_in_use_is_one_line_error():
             check_port_free("127.0.0.1", port)
         with pytest.raises(SVSError, match="in use"):
             start_server("127.0.0.1", port)
+
+
+@pytest.fixture(scope="module")
+def upload_app(tmp_path_factory):
+    results = make_results(1)
+    server = start_server("127.0.0.1", free_port())
+    explorer = Explorer(server, lambda i: results[i], 1, ["a"], pipeline=FakePipeline(NET_WH, D),
+                        out_dir=tmp_path_factory.mktemp("export"))
+    yield explorer
+    server.stop()
+
+
+def _png(image: np.ndarray) -> bytes:
+    import cv2
+
+    ok, buf = cv2.imencode(".png", image[:, :, ::-1])
+    assert ok
+    return buf.tobytes()
+
+
+def test_upload_adds_a_frame_with_every_panel(upload_app):
+    app = upload_app
+    before = {k: v.image.copy() for k, v in app.panels.items()}
+    img = textured_image(150, 600, seed=7)
+    index = app.add_upload("my photo.png", _png(img))
+    assert index == 1 and app.index == 1 and app.frame_count == 2
+    assert app.frame_names[-1] == "my photo" and app.frame_pick.value == "my photo"
+    np.testing.assert_array_equal(app.result.frame.image, img)
+    for name in ("input", "disparity", "depth", "entropy"):
+        assert app.panels[name].image.shape[1] == 600, name     # the upload's own size
+        assert not np.array_equal(before[name], app.panels[name].image), name
+    assert app.visible_points > 0
+    # no camera given: KITTI's is assumed and the page says so
+    assert "no calibration" in app.note_md.content
+    # the frame list goes round: back to the command line's frame and forth again
+    app.nav.value = "next"
+    assert app.index == 0
+    app.frame_pick.value = "my photo"
+    assert app.index == 1
+
+
+def test_upload_with_fx_baseline_and_odd_aspect_notes(upload_app):
+    app = upload_app
+    app.fx_text.value, app.baseline_text.value = "500", "0.2"
+    try:
+        app.add_upload("square.jpg", _png(textured_image(300, 300, seed=3)))
+    finally:
+        app.fx_text.value, app.baseline_text.value = "", ""
+    cam = app.result.frame.camera
+    assert (cam.fx, cam.baseline_m) == (500.0, 0.2)
+    assert "aspect ratio" in app.note_md.content and "no calibration" not in app.note_md.content
+
+
+@pytest.mark.parametrize("content, message", [
+    (b"", "empty"),
+    (b"\x89PNG\r\n\x1a\n not a png at all", "not a readable image"),
+    (b"GIF89a" + bytes(100), "not a readable image"),
+])
+def test_bad_uploads_are_refused_with_a_message(upload_app, content, message):
+    app = upload_app
+    n, index = app.frame_count, app.index
+
+    class Event:
+        client = None
+
+    app.upload_image._impl.value = type(app.upload_image.value)("bad.png", content)
+    app._on_upload_image(Event())
+    assert app.frame_count == n and app.index == index
+    assert "error" in app.upload_md.content and message in app.upload_md.content
+    with urllib.request.urlopen(f"http://127.0.0.1:{app.server.get_port()}/", timeout=10) as r:
+        assert r.status == 200
+
+
+def test_too_large_upload_is_refused(upload_app, monkeypatch):
+    import svs_viz.viser_app as va
+
+    monkeypatch.setattr(va, "MAX_UPLOAD_PIXELS", 100 * 100)
+    with pytest.raises(SVSError, match="too large"):
+        upload_app.add_upload("big.png", _png(textured_image(200, 200)))
+
+
+def test_downloads_are_readable(upload_app, tmp_path):
+    import cv2
+
+    app = upload_app
+    app.show_frame(0)
+    name, data = app.download("ply")
+    assert name.endswith(".ply")
+    (tmp_path / name).write_bytes(data)
+    pts, _ = read_cloud(tmp_path / name)
+    assert len(pts) == app.visible_points > 0
+    name, data = app.download("disparity_png")
+    raw = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
+    assert raw.dtype == np.uint16 and raw.shape == (H, W)
+    np.testing.assert_allclose(raw / 256.0, app.result.disparities[SVS], atol=1 / 512 + 1e-6)
+    name, data = app.download("depth_png")
+    mm = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
+    depth = app.result.depth_m(SVS)
+    ok = np.isfinite(depth) & (depth < 65.0)
+    assert mm.dtype == np.uint16 and ok.any()
+    np.testing.assert_allclose(mm[ok] / 1000.0, depth[ok], atol=6e-4)
+    assert (mm[~ok] == 0).all()
+    name, data = app.download("depth_npy")
+    (tmp_path / name).write_bytes(data)
+    np.testing.assert_array_equal(np.load(tmp_path / name), depth)
+    name, data = app.download("prob_npz")
+    (tmp_path / name).write_bytes(data)
+    with np.load(tmp_path / name) as z:
+        assert z["prob_volume"].shape == app.result.prediction.prob_volume.shape
+        assert z["disparity_px_of_channel"][1] == pytest.approx(W / NET_WH[0])
+    name, data = app.download("glb")
+    assert name.endswith(".glb") and data[:4] == b"glTF"
+
+
+def test_filters_and_cap_rules(app):
+    app.method.value = SVS
+    app.edge.value = 0.0
+    app.max_entropy.value = app.max_entropy.max
+    full = app.visible_points
+    app.max_entropy.value = 0.0      # nothing is that certain
+    assert app.visible_points == 0 and app.cloud_counts()["uncertain"] == full
+    app.max_entropy.value = app.max_entropy.max
+    app.edge.value = 0.01            # stricter than the fake's own slope: points go
+    assert app.visible_points < full and app.cloud_counts()["flying"] > 0
+    app.edge.value = 1.0
+    assert app.visible_points == full
+    assert "flying" in app.cloud_md.content
+
+
+def test_colour_options_follow_the_method(app):
+    app.colour_mode.value = "error"
+    app.method.value = GROUND_TRUTH
+    assert "error" not in app.colour_mode.options and app.colour_mode.value == "RGB"
+    app.method.value = SVS
+    assert "error" in app.colour_mode.options
+
+
+def test_pick_marks_the_pixel_and_lists_every_method(app):
+    app.show_frame(0)
+    before = app.panels["input"].image.copy()
+    app.select_pixel(100, 60)
+    assert app.marker is not None
+    assert not np.array_equal(before, app.panels["input"].image)    # the cross-hair
+    for method in app.result.methods:
+        assert method in app.pixel_md.content
+    assert "VSN" not in app.pixel_md.content and "px" in app.pixel_md.content
+    app.show_frame(0)
+    assert app.marker is None and app.selected_pixel is None
+
+
+def test_compare_wipe_moves(app):
+    app.compare_pair.value = "input | depth"
+    app.compare_pos.value = 0.2
+    a = app.compare_image.image.copy()
+    app.compare_pos.value = 0.8
+    b = app.compare_image.image.copy()
+    assert a.shape == (H, W, 3) and not np.array_equal(a, b)
+    np.testing.assert_array_equal(b[:, : int(0.8 * W) - 1], app._base["input"][:, : int(0.8 * W) - 1])

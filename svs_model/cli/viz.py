@@ -42,6 +42,13 @@ def _check_common(depth_cap: float, fx, fy, cx, cy, baseline, host: str | None =
         options.check_host(host)
 
 
+def progress(line: str) -> None:
+    """A start-up progress line on stderr (stdout keeps the results and the URL)."""
+    import sys
+
+    print(line, file=sys.stderr, flush=True)
+
+
 def _camera_spec(calib, fx, fy, cx, cy, baseline):
     from svs_viz.frames import CameraSpec
 
@@ -138,32 +145,51 @@ def view(
 
     check_port_free(host, port)
     sources = discover_frames(inputs, right, gt)
-    results = FrameResults(sources, open_pipeline(checkpoint),
-                           _camera_spec(calib, fx, fy, cx, cy, baseline))
+    progress(f"svs view: {len(sources)} frame(s); loading the model ...")
+    pipeline = open_pipeline(checkpoint)
+    spec = _camera_spec(calib, fx, fy, cx, cy, baseline)
+    results = FrameResults(sources, pipeline, spec)
+    progress(f"svs view: predicting {sources[0].name} (the others when you open them) ...")
     results(0)  # fail on a bad first frame before a server starts
+    progress("svs view: starting the viewer ...")
     server = start_server(host, port)
-    Explorer(server, results, len(results), results.names, out_dir=out, depth_cap_m=depth_cap)
+    Explorer(server, results, len(results), results.names, out_dir=out, depth_cap_m=depth_cap,
+             pipeline=pipeline, camera_spec=spec)
     typer.echo(f"svs view: http://{host}:{port}  (Ctrl+C to stop)")
     serve_forever(server)
 
 
 def export(
     image: Annotated[Path, typer.Argument(help="The input image.")],
-    out: Annotated[Path, typer.Option(help="Output cloud: .ply or .pcd.")],
+    out: Annotated[Path, typer.Option(help="Output: a cloud (.ply, .pcd; metres, OpenCV camera frame) "
+                                           "or a mesh of the depth grid (.glb; glTF axes).")],
     checkpoint: Checkpoint = None,
     depth_cap: DepthCap = 80.0,
-    voxel: Annotated[float, typer.Option(help="Voxel size in metres for downsampling (0 = off).")] = 0.05,
-    colour: Annotated[str, typer.Option(help="Point colours: rgb | depth.")] = "rgb",
+    voxel: Annotated[float, typer.Option(help="Voxel size in metres for downsampling (0 = off; "
+                                              "clouds only).")] = 0.05,
+    colour: Annotated[str, typer.Option(help="Point colours: rgb | depth (clouds only).")] = "rgb",
+    edge_threshold: Annotated[float, typer.Option(help="Flying-pixel filter: drop pixels whose disparity "
+                                                       "changes by more than this many px per px "
+                                                       "(0 = off; a mesh never bridges a depth step).")] = 1.0,
     calib: Calib = None, fx: Fx = None, fy: Fy = None, cx: Cx = None, cy: Cy = None,
     baseline: Baseline = None,
 ) -> None:
-    """Write the predicted point cloud (metres, OpenCV camera frame) through open3d."""
+    """Write the predicted point cloud or a mesh of the depth grid through open3d."""
     from svs_model.cli import options
-    from svs_viz.export import COLOUR_MODES, MIN_VOXEL_M, make_cloud, voxel_downsample, write_cloud
+    from svs_viz.export import (
+        COLOUR_MODES,
+        MIN_VOXEL_M,
+        depth_mesh,
+        make_cloud,
+        voxel_downsample,
+        write_cloud,
+        write_mesh,
+    )
     from svs_viz.frames import SVS, FrameSource, compute_methods, load_frame, open_pipeline
 
-    if out.suffix.lower() not in (".ply", ".pcd"):
-        raise SVSError(f"{out}: --out must end in .ply or .pcd")
+    if out.suffix.lower() not in (".ply", ".pcd", ".glb"):
+        raise SVSError(f"{out}: --out must end in .ply or .pcd (cloud) or .glb (mesh)")
+    options.check_number(edge_threshold, "--edge-threshold", allow_equal=True)
     options.check_number(voxel, "--voxel", allow_equal=True)
     if 0 < voxel < MIN_VOXEL_M:
         raise SVSError(f"--voxel: {voxel:g} m is too small (at least {MIN_VOXEL_M:g} m, or 0 to keep "
@@ -173,7 +199,15 @@ def export(
     options.check_writable_file(out, "--out")
     frame = load_frame(FrameSource(image), _camera_spec(calib, fx, fy, cx, cy, baseline))
     result = compute_methods(open_pipeline(checkpoint), frame, with_stereo=False)
-    cloud = make_cloud(result.depth_m(SVS), frame.camera, frame.image, depth_cap, colour)
+    keep = result.keep(SVS, edge_threshold)   # finite depth (never +inf / the sky), no flying pixels
+    if out.suffix.lower() == ".glb":
+        mesh = depth_mesh(result.depth_m(SVS), frame.camera, frame.image, result.disparities[SVS],
+                          keep, depth_cap, edge_threshold, result.native_width(SVS))
+        write_mesh(out, mesh)
+        typer.echo(f"wrote {out}: {len(mesh.vertices)} vertices, {len(mesh)} triangles (metres, "
+                   f"glTF axes: x right, y up, camera looking down -z; cap {depth_cap:g} m)")
+        return
+    cloud = make_cloud(result.depth_m(SVS), frame.camera, frame.image, depth_cap, colour, keep=keep)
     cloud = voxel_downsample(cloud, voxel)
     write_cloud(out, cloud)
     typer.echo(f"wrote {out}: {len(cloud)} points (metres, OpenCV camera frame, cap {depth_cap:g} m)")
@@ -199,9 +233,10 @@ def demo(
     print_outputs(outputs)
     if no_serve:
         return
+    progress("svs demo: starting the viewer ...")
     server = start_server(host, port)
     res = outputs.results
     Explorer(server, lambda i: res[i], len(res), [r.frame.name for r in res],
-             out_dir=out, depth_cap_m=depth_cap)
+             out_dir=out, depth_cap_m=depth_cap, pipeline=outputs.pipeline)
     typer.echo(f"svs demo: http://{host}:{port}  (Ctrl+C to stop)")
     serve_forever(server)
