@@ -16,7 +16,8 @@ $(STAMP): pyproject.toml
 	$(BIN)/python -m pip install -q --upgrade pip
 	@# the CPU wheel of torch 2.13.0 (on this machine's disk); a bare range would pull a 7 GB CUDA build
 	$(BIN)/python -c 'import torch' 2>/dev/null || $(BIN)/python -m pip install -q 'torch==2.13.0'
-	$(BIN)/python -m pip install -q -e '.[test]'
+	@# the ONNX runtimes too, so the tests of the fast-inference backends run (not skip)
+	$(BIN)/python -m pip install -q -e '.[test,onnx,openvino]'
 	@touch $(STAMP)
 
 setup: $(STAMP)

@@ -288,8 +288,9 @@ def load_frame(source: FrameSource, camera_spec: CameraSpec) -> Frame:
 
 # ---------------------------------------------------------------- running the methods
 
-def open_pipeline(checkpoint: str | None):
-    """``svs_model.load_pipeline`` with a hint on how to get the shipped checkpoint."""
+def open_pipeline(checkpoint: str | None, backend: str = "torch"):
+    """``svs_model.load_pipeline`` with a hint on how to get the shipped checkpoint;
+    backend: torch | onnxruntime | openvino (``SVSPipeline``)."""
     from svs_model import load_pipeline
     from svs_model.pipeline import require_parts
 
@@ -297,7 +298,9 @@ def open_pipeline(checkpoint: str | None):
         # the viewers always run svs mode: a stage checkpoint would show random-weight output
         require_parts("svs", checkpoint, option="the viewers run mode", hint="give an e2e checkpoint")
         # a user checkpoint brings its own preset; the default is the shipped tiny one
-        return load_pipeline(checkpoint, preset=None) if checkpoint else load_pipeline()
+        if checkpoint:
+            return load_pipeline(checkpoint, preset=None, backend=backend)
+        return load_pipeline(backend=backend)
     except SVSError as e:
         raise SVSError(f"{e} (omit --checkpoint to use the shipped default, or see "
                        "svs_model/weights/README.md; `svs train` makes new ones)") from None

@@ -8,6 +8,7 @@ from typing import Annotated
 import typer
 
 from svs_model.config import DEFAULT_CHECKPOINT
+from svs_model.runtime import BACKEND_HELP
 
 
 def eval_model(
@@ -32,6 +33,7 @@ def eval_model(
     batch_size: Annotated[int, typer.Option(help="Frames per network forward.")] = 4,
     device: Annotated[str, typer.Option(help="torch device.")] = "cpu",
     precision: Annotated[str, typer.Option(help="fp32 | bf16 (bfloat16 convolutions).")] = "fp32",
+    backend: Annotated[str, typer.Option(help=BACKEND_HELP)] = "torch",
 ) -> None:
     """Evaluate a method on a dataset: the seven depth metrics per cap and D1 / EPE."""
     import time
@@ -39,12 +41,14 @@ def eval_model(
     from svs_model.cli import options
     from svs_model.eval import report
     from svs_model.eval import runner as ev
+    from svs_model.runtime import check_backend_options
 
     t0 = time.perf_counter()
     options.check_choice(dataset, ev.DATASETS, "--dataset")
     options.check_choice(method, ev.METHODS, "--method")
     options.check_choice(crop, ev.CROPS, "--crop")
     options.check_choice(precision, ev.PRECISIONS, "--precision")
+    check_backend_options(backend, precision, device)
     caps = options.check_caps(cap)
     size_wh = options.parse_size(size)
     options.check_test_seed(seed)
@@ -61,7 +65,7 @@ def eval_model(
         if checkpoint is None and vsn_from is None and smn_from is None:
             checkpoint = DEFAULT_CHECKPOINT
         pipeline = ev.load_method_pipeline(method, checkpoint, vsn_from, smn_from, preset=preset, device=device,
-                                               precision=precision)
+                                               precision=precision, backend=backend)
         ckpt_info = {k: {"path": v.get("path"), "stage": v.get("stage"), "preset": v.get("preset")}
                      for k, v in pipeline.info.items()}
 
@@ -72,6 +76,7 @@ def eval_model(
     if json_out is not None:
         result = {"dataset": dataset, "root": None if root is None else str(root), "method": method,
                   "checkpoint": ckpt_info, "precision": precision if pipeline is not None else None,
+                  "backend": backend if pipeline is not None else None,
                   "crop": crop, "caps": list(caps), **scores,
                   "meta": {"seed": seed if dataset == "synth" and root is None else None,
                            "size_wh": list(size_wh) if dataset == "synth" and root is None else None,

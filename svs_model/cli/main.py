@@ -25,6 +25,7 @@ COMMANDS = [
     ("eval-depth", "evaluate", "eval_depth"),
     ("eval-stereo", "evaluate", "eval_stereo"),
     ("predict", "predict", "predict"),
+    ("export-onnx", "export_onnx", "export_onnx"),
     ("eval", "eval_model", "eval_model"),
     ("train", "train", "train"),
     ("reproduce", "reproduce", "reproduce"),

@@ -9,6 +9,7 @@ import typer
 
 from svs_model.config import DEFAULT_CHECKPOINT
 from svs_model.errors import SVSError
+from svs_model.runtime import BACKEND_HELP
 
 MODE_HELP = "svs (synthesise the right view) | stereo_gt_right (match the real --right) | prob_disp (VSN only)"
 
@@ -68,6 +69,9 @@ def predict(
     device: Annotated[str, typer.Option(help="torch device.")] = "cpu",
     precision: Annotated[str, typer.Option(help="fp32 | bf16 (bfloat16 convolutions: 1.4-3x faster "
                                                   "on CPUs with AMX).")] = "fp32",
+    backend: Annotated[str, typer.Option(help=BACKEND_HELP)] = "torch",
+    onnx: Annotated[Path | None, typer.Option(help="With an ONNX --backend: run this file from `svs export-onnx` "
+                                                   "(it must match --checkpoint) instead of the cache.")] = None,
 ) -> None:
     """Predict disparity (px, original resolution) and metric depth for each image.
 
@@ -77,6 +81,7 @@ def predict(
     from svs_model.cli import options
     from svs_model.io_utils import IMAGE_SUFFIXES, list_images, read_image_rgb
     from svs_model.prediction import MODES
+    from svs_model.runtime import check_backend_options
 
     # every option is checked before torch is imported or a model is loaded
     if mode not in MODES:
@@ -84,6 +89,7 @@ def predict(
     if precision not in options.PRECISION_NAMES:
         raise SVSError(f"--precision must be one of {', '.join(options.PRECISION_NAMES)}, got {precision!r}")
     options.check_camera_options(fx, fy, cx, cy, baseline)
+    check_backend_options(backend, precision, device, onnx)
     # a folder stands for its images (name order)
     images = [q for p in images for q in (list_images(p) if p.is_dir() else [p])]
     for p in images:
@@ -111,7 +117,8 @@ def predict(
     intrinsics = [fx, fy, cx, cy, baseline]
     cameras = [camera_for((left.shape[1], left.shape[0]), calib, intrinsics) for left in lefts]
     require_parts(mode, checkpoint, option="--mode")
-    pipe = load_pipeline(checkpoint, preset=None, device=device, precision=precision)
+    pipe = load_pipeline(checkpoint, preset=None, device=device, precision=precision, backend=backend,
+                         onnx_path=onnx)
     noted = False
     for i, (path, left) in enumerate(zip(images, lefts, strict=True)):
         cam, note = cameras[i]

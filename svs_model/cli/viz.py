@@ -10,6 +10,7 @@ from typing import Annotated
 import typer
 
 from svs_model.errors import SVSError
+from svs_model.runtime import BACKEND_HELP
 
 Inputs = Annotated[Path, typer.Argument(help="An image, a folder of images, or a KITTI raw drive folder.")]
 Right = Annotated[Path | None, typer.Option(help="Real right view: an image, or a folder matched by file name.")]
@@ -25,12 +26,16 @@ Cx = Annotated[float | None, typer.Option(help="Principal point x in px (default
 Cy = Annotated[float | None, typer.Option(help="Principal point y in px (default image centre).")]
 Baseline = Annotated[float | None, typer.Option(help="Stereo baseline in metres.")]
 Host = Annotated[str, typer.Option(help="Address to bind (127.0.0.1 = this machine only).")]
+Backend = Annotated[str, typer.Option(help=BACKEND_HELP)]
 
 
 def _check_common(depth_cap: float, fx, fy, cx, cy, baseline, host: str | None = None,
-                  ports: dict[str, int] | None = None) -> None:
+                  ports: dict[str, int] | None = None, backend: str = "torch") -> None:
     """The options every explorer command shares, checked before any heavy import."""
     from svs_model.cli import options
+    from svs_model.runtime import check_backend_options
+
+    check_backend_options(backend)
 
     options.check_number(depth_cap, "--depth-cap")
     options.check_camera_options(fx, fy, cx, cy, baseline)
@@ -60,6 +65,7 @@ def log(
     right: Right = None,
     gt: Gt = None,
     checkpoint: Checkpoint = None,
+    backend: Backend = "torch",
     rrd: Annotated[Path | None, typer.Option(help="Write the recording to this .rrd file.")] = None,
     spawn: Annotated[bool, typer.Option(help="Stream to a native rerun viewer.")] = False,
     serve: Annotated[bool, typer.Option(help="Serve rerun's web viewer on --host until Ctrl+C.")] = False,
@@ -74,7 +80,8 @@ def log(
     if sum([rrd is not None, spawn, serve]) != 1 and not (rrd is not None and serve):
         raise SVSError("choose where to log: --rrd OUT.rrd, --spawn or --serve (--rrd with --serve keeps the file)")
     _check_common(depth_cap, fx, fy, cx, cy, baseline, host=host if serve else None,
-                  ports={"--web-port": web_port, "--grpc-port": grpc_port} if serve else None)
+                  ports={"--web-port": web_port, "--grpc-port": grpc_port} if serve else None,
+                  backend=backend)
     if rrd is not None:
         from svs_model.cli import options
 
@@ -97,7 +104,7 @@ def log(
     if serve:  # before minutes of model work, not after
         check_ports_free(host, web_port, grpc_port)
     sources = discover_frames(inputs, right, gt)
-    results = FrameResults(sources, open_pipeline(checkpoint),
+    results = FrameResults(sources, open_pipeline(checkpoint, backend),
                            _camera_spec(calib, fx, fy, cx, cy, baseline), keep=1)
     settings = LogSettings(depth_cap_m=depth_cap)
     has_gt = any(s.gt for s in sources)
@@ -128,6 +135,7 @@ def view(
     right: Right = None,
     gt: Gt = None,
     checkpoint: Checkpoint = None,
+    backend: Backend = "torch",
     host: Host = "127.0.0.1",
     port: Annotated[int, typer.Option(help="HTTP/websocket port of the viewer.")] = 8080,
     depth_cap: DepthCap = 80.0,
@@ -136,7 +144,7 @@ def view(
     baseline: Baseline = None,
 ) -> None:
     """Explore predictions in the browser (viser): panels, P_d slider, cloud, clicks."""
-    _check_common(depth_cap, fx, fy, cx, cy, baseline, host=host, ports={"--port": port})
+    _check_common(depth_cap, fx, fy, cx, cy, baseline, host=host, ports={"--port": port}, backend=backend)
     from svs_model.cli import options
 
     options.check_writable_dir(out, "--out")
@@ -146,7 +154,7 @@ def view(
     check_port_free(host, port)
     sources = discover_frames(inputs, right, gt)
     progress(f"svs view: {len(sources)} frame(s); loading the model ...")
-    pipeline = open_pipeline(checkpoint)
+    pipeline = open_pipeline(checkpoint, backend)
     spec = _camera_spec(calib, fx, fy, cx, cy, baseline)
     results = FrameResults(sources, pipeline, spec)
     progress(f"svs view: predicting {sources[0].name} (the others when you open them) ...")
@@ -164,6 +172,7 @@ def export(
     out: Annotated[Path, typer.Option(help="Output: a cloud (.ply, .pcd; metres, OpenCV camera frame) "
                                            "or a mesh of the depth grid (.glb; glTF axes).")],
     checkpoint: Checkpoint = None,
+    backend: Backend = "torch",
     depth_cap: DepthCap = 80.0,
     voxel: Annotated[float, typer.Option(help="Voxel size in metres for downsampling (0 = off; "
                                               "clouds only).")] = 0.05,
@@ -195,10 +204,10 @@ def export(
         raise SVSError(f"--voxel: {voxel:g} m is too small (at least {MIN_VOXEL_M:g} m, or 0 to keep "
                        "every point)")
     options.check_choice(colour, COLOUR_MODES, "--colour")
-    _check_common(depth_cap, fx, fy, cx, cy, baseline)
+    _check_common(depth_cap, fx, fy, cx, cy, baseline, backend=backend)
     options.check_writable_file(out, "--out")
     frame = load_frame(FrameSource(image), _camera_spec(calib, fx, fy, cx, cy, baseline))
-    result = compute_methods(open_pipeline(checkpoint), frame, with_stereo=False)
+    result = compute_methods(open_pipeline(checkpoint, backend), frame, with_stereo=False)
     keep = result.keep(SVS, edge_threshold)   # finite depth (never +inf / the sky), no flying pixels
     if out.suffix.lower() == ".glb":
         mesh = depth_mesh(result.depth_m(SVS), frame.camera, frame.image, result.disparities[SVS],
@@ -217,19 +226,20 @@ def demo(
     out: Annotated[Path, typer.Option(help="Output folder.")] = Path("svs_demo_out"),
     no_serve: Annotated[bool, typer.Option("--no-serve", help="Write the outputs, do not serve the viewer.")] = False,
     checkpoint: Checkpoint = None,
+    backend: Backend = "torch",
     host: Host = "127.0.0.1",
     port: Annotated[int, typer.Option(help="Port of the viser viewer.")] = 8080,
     depth_cap: DepthCap = 80.0,
 ) -> None:
     """The shipped model on bundled SVS-Synth scenes: .rrd, .ply, panel PNGs, then the viewer."""
     _check_common(depth_cap, None, None, None, None, None, host=None if no_serve else host,
-                  ports=None if no_serve else {"--port": port})
+                  ports=None if no_serve else {"--port": port}, backend=backend)
     from svs_viz.demo import print_outputs, run_demo
     from svs_viz.viser_app import Explorer, check_port_free, serve_forever, start_server
 
     if not no_serve:
         check_port_free(host, port)
-    outputs = run_demo(out, checkpoint, depth_cap)
+    outputs = run_demo(out, checkpoint, depth_cap, backend=backend)
     print_outputs(outputs)
     if no_serve:
         return

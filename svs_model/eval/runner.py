@@ -453,7 +453,7 @@ def checkpoint_parts(name_or_folder: str) -> tuple[str, tuple[str, ...]]:
 
 def load_method_pipeline(method: str, checkpoint: str | None, vsn_from: str | None = None,
                          smn_from: str | None = None, preset: str | None = "tiny", device: str = "cpu",
-                         precision: str = "fp32"):
+                         precision: str = "fp32", backend: str = "torch"):
     """The SVS pipeline for ``method``, refusing checkpoints that lack the parts it reads
     (e.g. a ``vsn``-stage checkpoint for ``--method svs``) or are of another preset."""
     from svs_model.pipeline import load_pipeline, require_parts
@@ -461,6 +461,6 @@ def load_method_pipeline(method: str, checkpoint: str | None, vsn_from: str | No
     require_parts(method, checkpoint, vsn_from, smn_from, option="--method", allow_none=False,
                   hint="give an e2e checkpoint, or --vsn-from / --smn-from")
     return load_pipeline(checkpoint, preset=preset, device=device, vsn_from=vsn_from, smn_from=smn_from,
-                         precision=precision)
+                         precision=precision, backend=backend)
 
 

@@ -17,4 +17,36 @@ INSTALL_HINT = {
     "openvino": "pip install 'svs[openvino]'",
 }
 
-__all__ = ["BACKENDS", "EXPORT_MODES", "INSTALL_HINT"]
+# (no square brackets: the help renderer reads them as markup)
+BACKEND_HELP = ("torch | onnxruntime | openvino: the networks as one ONNX graph, exported into "
+                "a cache on first use (the svs extras onnx / openvino install them).")
+
+
+def check_backend_options(backend: str, precision: str = "fp32", device: str = "cpu",
+                          onnx_path=None) -> None:
+    """The CLI's --backend / --onnx checks, before torch is imported: SVSError naming the
+    option. onnx_path: a file from ``svs export-onnx`` (only with an ONNX backend)."""
+    from pathlib import Path
+
+    from svs_model.errors import SVSError
+
+    if backend not in BACKENDS:
+        raise SVSError(f"--backend: unknown value {backend!r}; choose one of {', '.join(BACKENDS)}")
+    if backend == "torch":
+        if onnx_path is not None:
+            raise SVSError("--onnx needs --backend onnxruntime or openvino")
+        return
+    if precision != "fp32" and backend != "openvino":
+        raise SVSError(f"--precision {precision} is not available with --backend {backend} "
+                       "(float32 only); use --backend openvino or torch")
+    if str(device).split(":")[0] != "cpu":
+        raise SVSError(f"--backend {backend} runs on the CPU; --device {device} is for --backend torch")
+    if onnx_path is not None:
+        path = Path(onnx_path)
+        if not path.is_file():
+            raise SVSError(f"{path}: --onnx file not found")
+        if path.suffix.lower() != ".onnx":
+            raise SVSError(f"{path}: --onnx must be an .onnx file")
+
+
+__all__ = ["BACKENDS", "BACKEND_HELP", "EXPORT_MODES", "INSTALL_HINT", "check_backend_options"]
