@@ -37,13 +37,18 @@ def vgg_to_rgb01(x: torch.Tensor) -> torch.Tensor:
 
 
 def channel_softmax(logits: torch.Tensor) -> torch.Tensor:
-    """Softmax over dim 1 of (B, D, H, W). While exporting to ONNX it is spelled out as
-    exp(x - max) / sum: ONNX Runtime's Softmax over a non-last axis transposes the volume
-    twice (3x slower at the paper's 65 x 192 x 640); the numbers are the same."""
+    """Softmax over dim 1 of (B, D, H, W); ``channel_softmax_export_form`` while exporting."""
     if torch.onnx.is_in_onnx_export():
-        e = torch.exp(logits - logits.amax(dim=1, keepdim=True))
-        return e / e.sum(dim=1, keepdim=True)
+        return channel_softmax_export_form(logits)
     return torch.softmax(logits, dim=1)
+
+
+def channel_softmax_export_form(logits: torch.Tensor) -> torch.Tensor:
+    """exp(x - max) / sum over dim 1, as separate ONNX operators: ONNX Runtime's Softmax
+    over a non-last axis transposes the volume twice (3x slower at the paper's
+    65 x 192 x 640). (B, D, H, W) -> (B, D, H, W)."""
+    e = torch.exp(logits - logits.amax(dim=1, keepdim=True))
+    return e / e.sum(dim=1, keepdim=True)
 
 
 class FcTop(nn.Module):
