@@ -523,3 +523,159 @@ def test_cli_recipe_runs_all_stages_and_resume_skips_finished(tmp_path):
     r = _svs(*args, "--resume", cwd=tmp_path)
     assert r.returncode == 0, r.stderr[-2000:]
     assert (tmp_path / "r" / "tiny-e2e" / "model.safetensors").stat().st_mtime_ns == stamp
+
+
+# ----------------------------------------------------------------------------- issue 12: lost work
+
+
+def _signal_at(step_to_signal: int, signum: int):
+    """toy_step that signals its own process during step ``step_to_signal`` (0-based)."""
+    def step(net, batch, step):
+        if step == step_to_signal:
+            os.kill(os.getpid(), signum)
+        return toy_step(net, batch, step)
+    return step
+
+
+@pytest.mark.parametrize("signame, code", [("SIGTERM", 143), ("SIGINT", 130)])
+def test_signal_finishes_the_step_saves_and_resumes_bit_exactly(tmp_path, signame, code):
+    """SIGTERM / SIGINT mid-run: the step finishes, the state is saved (long before
+    ckpt_every), the loop exits 128 + signal; --resume continues bit for bit."""
+    import signal
+
+    signum = getattr(signal, signame)
+    straight = toy_model()
+    train_loop(straight, straight, ToyRegression(), toy_step, toy_opts(tmp_path / "a", 12, ckpt_every=1000))
+    first = toy_model()
+    before = signal.getsignal(signum)
+    with pytest.raises(SystemExit) as exc:
+        train_loop(first, first, ToyRegression(), _signal_at(4, signum),
+                   toy_opts(tmp_path / "b", 12, ckpt_every=1000))
+    assert exc.value.code == code
+    assert signal.getsignal(signum) == before  # the loop's handler is gone again
+    _, meta = read_training_state(tmp_path / "b" / "last")
+    assert meta["step"] == 5  # the signalled step (the 5th) was finished, then saved
+    resumed = toy_model()
+    train_loop(resumed, resumed, ToyRegression(), toy_step,
+               toy_opts(tmp_path / "b", 12, ckpt_every=1000, resume=True))
+    assert _same_weights(straight, resumed) == 0.0
+
+
+def test_state_is_saved_on_a_time_interval(tmp_path):
+    """A crash long before ckpt_every still leaves the state of a recent step (kill -9 at
+    step 20 of a 200-step interval used to leave nothing to resume)."""
+    def crashes(net, batch, step):
+        if step == 6:
+            raise RuntimeError("killed")
+        return toy_step(net, batch, step)
+
+    model = toy_model()
+    with pytest.raises(RuntimeError, match="killed"):
+        train_loop(model, model, ToyRegression(), crashes,
+                   toy_opts(tmp_path, 40, ckpt_every=1000, ckpt_minutes=1e-9))
+    _, meta = read_training_state(find_training_state(tmp_path))
+    assert meta["step"] == 6
+    with pytest.raises(RuntimeError, match="killed"):  # 0 = by steps only: nothing was saved
+        train_loop(model, model, ToyRegression(), crashes,
+                   toy_opts(tmp_path / "c", 40, ckpt_every=1000, ckpt_minutes=0))
+    assert find_training_state(tmp_path / "c") is None
+
+
+_KILLED_RUN = """
+import sys, time
+sys.path.insert(0, {tests!r})
+from test_train import ToyRegression, toy_model, toy_opts, toy_step
+from pathlib import Path
+from svs_model.train.loop import train_loop
+
+def slow_step(net, batch, step):
+    print(step, flush=True)
+    time.sleep(0.1)
+    return toy_step(net, batch, step)
+
+m = toy_model()
+train_loop(m, m, ToyRegression(), slow_step, toy_opts(Path({out!r}), 200, ckpt_every=1000))
+"""
+
+
+def test_sigterm_from_outside_saves_and_exits_143(tmp_path):
+    """A real SIGTERM to a training process (as `kill PID` or a scheduler sends it)."""
+    import signal
+    import time
+
+    script = _KILLED_RUN.format(tests=str(REPO / "tests"), out=str(tmp_path / "b"))
+    proc = subprocess.Popen([sys.executable, "-c", script], cwd=tmp_path, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, env={**os.environ, "OMP_NUM_THREADS": "1"})
+    try:
+        deadline = time.time() + 60
+        while time.time() < deadline:  # wait for the third step
+            line = proc.stdout.readline()
+            if not line or line.strip() == "2":
+                break
+        proc.send_signal(signal.SIGTERM)
+        out, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 143, err[-2000:]
+    assert "Traceback" not in err and "training state saved in" in err and "--resume" in err
+    _, meta = read_training_state(tmp_path / "b" / "last")
+    done = meta["step"]
+    assert 3 <= done < 200
+    straight = toy_model()
+    train_loop(straight, straight, ToyRegression(), toy_step, toy_opts(tmp_path / "a", done + 4))
+    resumed = toy_model()
+    train_loop(resumed, resumed, ToyRegression(), toy_step, toy_opts(tmp_path / "b", done + 4, resume=True))
+    assert _same_weights(straight, resumed) == 0.0
+
+
+def test_cli_ckpt_options_reach_the_loop(tmp_path, monkeypatch):
+    """--ckpt-every / --ckpt-minutes set the stage recipe the loop reads (single stage and recipe)."""
+    from typer.testing import CliRunner
+
+    import svs_model.train.stages as stages
+    from svs_model.cli.main import app
+
+    seen = {}
+    monkeypatch.setattr(stages, "run_stage", lambda run: seen.setdefault("stage", run.recipe))
+    monkeypatch.setattr(stages, "run_recipe", lambda *a, **k: seen.setdefault("recipe", k))
+    r = CliRunner().invoke(app, ["train", "smn", "--out", str(tmp_path), "--ckpt-every", "7",
+                                 "--ckpt-minutes", "0.5"])
+    assert r.exit_code == 0, r.output
+    assert (seen["stage"].ckpt_every, seen["stage"].ckpt_minutes) == (7, 0.5)
+    r = CliRunner().invoke(app, ["train", "recipe", "--out", str(tmp_path), "--ckpt-every", "9"])
+    assert r.exit_code == 0, r.output
+    assert seen["recipe"]["ckpt_every"] == 9 and seen["recipe"]["ckpt_minutes"] is None
+    assert get_recipe("tiny").stage("smn", None).ckpt_minutes == 5.0
+
+
+@pytest.mark.slow
+def test_cli_train_ctrl_c_saves_and_resume_equals_straight_run(tmp_path):
+    """`svs train` end to end: Ctrl+C (SIGINT) after the first timed save exits 130 with
+    the state in OUT/last; --resume reaches the straight run's weights."""
+    import signal
+    import time
+
+    from safetensors.torch import load_file
+
+    data = write_fake_kitti2015(tmp_path / "kitti", 4)
+    common = ["train", "smn", "--preset", "tiny", "--data", "kitti2015", "--root", str(data), "--batch-size", "1",
+              "--device", "cpu", "--workers", "0", "--no-progress", "--steps", "8", "--ckpt-every", "1000"]
+    r = _svs(*common, "--out", str(tmp_path / "a"), cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    proc = subprocess.Popen([sys.executable, "-m", "svs_model.cli.main", *common, "--out", str(tmp_path / "b"),
+                             "--ckpt-minutes", "1e-6"], cwd=tmp_path, env=env, stderr=subprocess.PIPE, text=True)
+    deadline = time.time() + 300
+    while find_training_state(tmp_path / "b") is None and time.time() < deadline and proc.poll() is None:
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=300)
+    assert proc.returncode == 130, err[-2000:]
+    assert "Traceback" not in err and "continue with --resume" in err
+    assert not (tmp_path / "b" / "tiny-smn").exists()  # no checkpoint of an unfinished run
+    r = _svs(*common, "--out", str(tmp_path / "b"), "--resume", cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    a = load_file(str(tmp_path / "a" / "tiny-smn" / "model.safetensors"))
+    b = load_file(str(tmp_path / "b" / "tiny-smn" / "model.safetensors"))
+    assert max((a[k] - b[k]).abs().max().item() for k in a) <= 1e-6  # as the resume test above

@@ -110,12 +110,12 @@ def predict(
     # fail on a bad file (unreadable, too large, too small) before loading the model
     lefts = [read_image_rgb(p) for p in images]
     right_images = [read_image_rgb(p) for p in rights]
+    intrinsics = [fx, fy, cx, cy, baseline]
+    cameras = [camera_for((left.shape[1], left.shape[0]), calib, intrinsics) for left in lefts]
     from svs_model.pipeline import check_image, load_pipeline, require_parts
 
     for p, im in zip([*images, *rights], [*lefts, *right_images], strict=True):
         check_image(im, str(p))  # names the file, not the batch position
-    intrinsics = [fx, fy, cx, cy, baseline]
-    cameras = [camera_for((left.shape[1], left.shape[0]), calib, intrinsics) for left in lefts]
     require_parts(mode, checkpoint, option="--mode")
     pipe = load_pipeline(checkpoint, preset=None, device=device, precision=precision, backend=backend,
                          onnx_path=onnx)

@@ -40,6 +40,11 @@ def train(
     num_scenes: Annotated[int | None, typer.Option("--num-scenes", help="SVS-Synth training scenes (default: the recipe's)")] = None,
     workers: Annotated[int | None, typer.Option("--workers", help="DataLoader worker processes")] = None,
     progress: Annotated[bool, typer.Option("--progress/--no-progress", help="show the progress bar")] = True,
+    ckpt_every: Annotated[int | None, typer.Option("--ckpt-every", help="save the resumable state in OUT/last "
+                                                   "every N steps (default: the recipe's)")] = None,
+    ckpt_minutes: Annotated[float | None, typer.Option("--ckpt-minutes", help="also save it every M minutes "
+                                                       "of training (default 5; 0 = by steps only). "
+                                                       "Ctrl+C / SIGTERM save it too, then exit 130 / 143")] = None,
     batchnorm: Annotated[bool, typer.Option("--batchnorm", help="vsn: BatchNorm in the pool1..pool4 branches "
                                             "(the authors' first stage); a later `train vsn --vsn-from` "
                                             "run continues without it, BN folded into the convs")] = False,
@@ -48,7 +53,6 @@ def train(
     from dataclasses import replace
 
     from svs_model.train.recipes import get_recipe, override
-    from svs_model.train.stages import StageRun, run_recipe, run_stage
 
     if stage not in STAGE_CHOICES:
         raise SVSError(f"unknown stage {stage!r}; choose one of {', '.join(STAGE_CHOICES)}")
@@ -56,6 +60,10 @@ def train(
         raise SVSError(f"--num-scenes must be >= 1, got {num_scenes}")
     if workers is not None and workers < 0:
         raise SVSError(f"--workers must be >= 0, got {workers}")
+    if ckpt_every is not None and ckpt_every < 1:
+        raise SVSError(f"--ckpt-every must be >= 1, got {ckpt_every}")
+    if ckpt_minutes is not None and not 0 <= ckpt_minutes < float("inf"):
+        raise SVSError(f"--ckpt-minutes must be a finite number >= 0, got {ckpt_minutes}")
     if rerun is not None and rerun.suffix != ".rrd":
         raise SVSError(f"--rerun {rerun}: expected a .rrd file name")
     roots = list(root or [])
@@ -74,15 +82,24 @@ def train(
         if data is not None or vsn_from or smn_from or batchnorm or optimizer:
             raise SVSError("train recipe sets --data, --vsn-from, --smn-from, --optimizer and the VSN's "
                            "BatchNorm per stage; drop them")
+        from svs_model.train.stages import run_recipe  # torch: after the option checks
+
         run_recipe(preset, out, root=roots[0] if roots else None, seed=seed, resume=resume, device=device,
                    amp=amp, rerun_path=rerun, steps=steps, batch_size=batch_size, lr=lr, num_scenes=num_scenes,
-                   num_workers=workers, progress=progress, real_roots=real or None)
+                   num_workers=workers, progress=progress, real_roots=real or None,
+                   ckpt_every=ckpt_every, ckpt_minutes=ckpt_minutes)
         return
     stage_recipe = override(recipe.stage(stage, data), steps=steps, batch_size=batch_size, lr=lr, data=data,
                             optimizer=optimizer, photometric_weight=photometric_weight,
                             proxy_filter=proxy_filter)
     if num_scenes is not None:
         stage_recipe = replace(stage_recipe, num_scenes=num_scenes)
+    if ckpt_every is not None:
+        stage_recipe = replace(stage_recipe, ckpt_every=ckpt_every)
+    if ckpt_minutes is not None:
+        stage_recipe = replace(stage_recipe, ckpt_minutes=ckpt_minutes)
+    from svs_model.train.stages import StageRun, run_stage  # torch: after the option checks
+
     run_root = roots if data == "real-pairs" else (roots[0] if roots else None)
     run = StageRun(recipe=stage_recipe, preset=preset, out_dir=out, checkpoint_dir=out / f"{preset}-{stage}",
                    root=run_root, seed=seed, synth_cache=synth_cache, resume=resume, device=device, amp=amp, rerun_path=rerun,

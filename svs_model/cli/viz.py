@@ -206,8 +206,9 @@ def export(
     options.check_choice(colour, COLOUR_MODES, "--colour")
     _check_common(depth_cap, fx, fy, cx, cy, baseline, backend=backend)
     options.check_writable_file(out, "--out")
+    pipeline = open_pipeline(checkpoint, backend)  # refuses a checkpoint without svs parts first
     frame = load_frame(FrameSource(image), _camera_spec(calib, fx, fy, cx, cy, baseline))
-    result = compute_methods(open_pipeline(checkpoint, backend), frame, with_stereo=False)
+    result = compute_methods(pipeline, frame, with_stereo=False)
     keep = result.keep(SVS, edge_threshold)   # finite depth (never +inf / the sky), no flying pixels
     if out.suffix.lower() == ".glb":
         mesh = depth_mesh(result.depth_m(SVS), frame.camera, frame.image, result.disparities[SVS],

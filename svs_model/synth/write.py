@@ -17,6 +17,9 @@ R_rect_00 misplaces the LiDAR, as it would on real KITTI.
 from __future__ import annotations
 
 import json
+import os
+import re
+import shutil
 from pathlib import Path
 
 import cv2
@@ -144,6 +147,38 @@ def _write_sceneflow(out: Path, i: int, scene: SynthScene, calib: dict) -> Path:
 
 
 _WRITERS = {"kitti-raw": _write_kitti_raw, "kitti2015": _write_kitti2015, "sceneflow": _write_sceneflow}
+# Scenes are written here first, then moved into place left image last: readers find a
+# scene by its left image, so a run killed mid-scene leaves no half scene behind.
+STAGING = ".partial"
+# atomic_path's temp names: .<stem>.<8 random chars>.tmp<suffix>
+_TEMP_NAME = re.compile(r"^\..*\.[A-Za-z0-9_]{8}\.tmp(\.[^.]+)?$")
+
+
+def clean_stale(out: Path) -> int:
+    """Remove what an interrupted run left in ``out``: the staging folder and atomic-write
+    temp files. Returns the number of entries removed."""
+    removed = 0
+    if (out / STAGING).exists():
+        shutil.rmtree(out / STAGING, ignore_errors=True)
+        removed += 1
+    if out.is_dir():
+        for p in out.rglob(".*"):
+            if p.is_file() and _TEMP_NAME.match(p.name):
+                p.unlink(missing_ok=True)
+                removed += 1
+    return removed
+
+
+def _commit_scene(stage: Path, out: Path, left: Path) -> Path:
+    """Move a staged scene's files into ``out`` (same file system: renames), the left image
+    last; returns the left image's final path."""
+    files = sorted(p for p in stage.rglob("*") if p.is_file() and p != left)
+    for src in [*files, left]:
+        dst = out / src.relative_to(stage)
+        dst.parent.mkdir(parents=True, exist_ok=True)
+        os.replace(src, dst)
+    shutil.rmtree(stage, ignore_errors=True)
+    return out / left.relative_to(stage)
 
 
 def _check(num, seed, size_wh, layout, mode) -> tuple[tuple[int, int], str]:
@@ -170,6 +205,7 @@ def write_layout(out: Path, num: int, seed: int, size_wh, layout: str, mode: str
     if layout == "kitti-raw" and not opts.lidar:
         raise SVSError("synth options: the kitti-raw layout needs lidar=True (its depth is the Velodyne scan)")
     out = Path(out)
+    clean_stale(out)
     writer = _WRITERS[layout]
     lefts, calib, split_lines = [], None, []
     for i in tqdm(range(num), desc=f"svs synth {layout}", unit="pair", disable=not progress):
@@ -181,12 +217,15 @@ def write_layout(out: Path, num: int, seed: int, size_wh, layout: str, mode: str
                 _write_text(out / RAW_DATE / "calib_velo_to_cam.txt", velo_to_cam_text(calib))
             elif layout == "sceneflow":
                 _write_text(out / "camera.json", json.dumps(scene.camera.to_dict(), indent=2) + "\n")
-        lefts.append(writer(out, i, scene, calib))
+        stage = out / STAGING / str(i)
+        shutil.rmtree(stage, ignore_errors=True)
+        lefts.append(_commit_scene(stage, out, writer(stage, i, scene, calib)))
         if layout == "kitti-raw":
             rel = f"{RAW_DATE}/{RAW_DRIVE}/image_0%d/data/{i:010d}.jpg"  # .jpg as in the Eigen lists
             split_lines.append(f"{rel % 2} {rel % 3}")
     if layout == "kitti-raw":
         _write_text(out / SPLIT_FILE, "\n".join(split_lines) + "\n")
+    shutil.rmtree(out / STAGING, ignore_errors=True)
     return lefts
 
 

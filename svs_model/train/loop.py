@@ -25,6 +25,7 @@ import math
 import os
 import random
 import shutil
+import sys
 import tempfile
 import time
 from collections.abc import Callable, Iterator
@@ -328,6 +329,8 @@ class LoopOptions:
     out_dir: OUT; the training state goes to OUT/last, the curves to OUT/history.json.
     steps: total optimiser steps (a resumed run counts the steps already done).
     batch_size: per process.
+    ckpt_every / ckpt_minutes: the state is saved every ``ckpt_every`` steps, and after any
+        step that ends ``ckpt_minutes`` (wall clock) after the last save (0 = steps only).
     """
 
     out_dir: Path
@@ -337,6 +340,7 @@ class LoopOptions:
     seed: int = 0
     resume: bool = False
     ckpt_every: int = 200
+    ckpt_minutes: float = 5.0
     log_every: int = 10
     sample_every: int = 0
     grad_clip: float = 0.0
@@ -354,6 +358,57 @@ class LoopResult:
     last_loss: float
     history: list[dict]
     dist: DistInfo
+
+
+class StopRequest:
+    """SIGINT / SIGTERM during training: finish the current step, save the state, exit
+    with 128 + the signal's number (130 / 143). A second signal stops at once (the state of
+    the last save stays). Handlers are installed in the main thread only, and restored."""
+
+    SIGNALS = ("SIGINT", "SIGTERM")
+
+    def __init__(self):
+        self.signum: int | None = None
+        self._old: dict = {}
+
+    def _handle(self, signum, _frame) -> None:
+        import signal
+
+        if self.signum is not None:  # asked twice: stop now
+            raise KeyboardInterrupt if signum == signal.SIGINT else SystemExit(128 + signum)
+        self.signum = signum
+        print(f"\n{signal.Signals(signum).name}: finishing the current step, then saving the "
+              "training state (again to stop at once)", file=sys.stderr, flush=True)
+
+    def __enter__(self) -> StopRequest:
+        import signal
+        import threading
+
+        if threading.current_thread() is threading.main_thread():
+            for name in self.SIGNALS:
+                sig = getattr(signal, name)
+                self._old[sig] = signal.signal(sig, self._handle)
+        return self
+
+    def __exit__(self, *exc) -> None:
+        import signal
+
+        for sig, old in self._old.items():
+            signal.signal(sig, old)
+        self._old.clear()
+
+    def requested(self, info: DistInfo) -> bool:
+        """Whether any rank was signalled (all ranks stop after the same step)."""
+        flag = self.signum is not None
+        if info.distributed:
+            t = torch.tensor([1.0 if flag else 0.0], device=info.device)
+            dist.all_reduce(t, op=dist.ReduceOp.MAX)
+            flag = bool(t.item() > 0)
+            if flag and self.signum is None:
+                import signal
+
+                self.signum = int(signal.SIGTERM)
+        return flag
 
 
 def _to_device(batch: dict, device: torch.device) -> dict:
@@ -520,7 +575,11 @@ def train_loop(
     t0 = time.perf_counter()
     last_loss = float("nan")
     window_t, window_n = time.perf_counter(), 0
+    last_save_t = time.monotonic()
+    stop = StopRequest()
+    stopped = False
     try:
+        stop.__enter__()
         batches = trainer.batches()
         while trainer.step < opts.steps:
             batch = next(batches)
@@ -541,11 +600,23 @@ def train_loop(
                 with torch.no_grad():
                     trainer.net.eval()
                     rerun.images(trainer.step, sample_fn(trainer.net, _to_device(batch, info.device)))
-            if trainer.step % opts.ckpt_every == 0 or trainer.step == opts.steps:
+            stopped = stop.requested(info)
+            timed = opts.ckpt_minutes > 0 and time.monotonic() - last_save_t >= 60.0 * opts.ckpt_minutes
+            if trainer.step % opts.ckpt_every == 0 or trainer.step == opts.steps or timed or stopped:
                 trainer.save()
+                last_save_t = time.monotonic()
+            if stopped:
+                break
     finally:
+        stop.__exit__()
         bar.close()
         rerun.close()
+    if stopped:
+        if info.distributed:
+            dist.barrier()
+        print(f"{opts.desc}: stopped at step {trainer.step} of {opts.steps}; training state saved in "
+              f"{opts.out_dir / LAST} (continue with --resume)", file=sys.stderr, flush=True)
+        raise SystemExit(128 + int(stop.signum))
     if trainer.last_ckpt_step != trainer.step:
         trainer.save()
     if os.environ.get(HASH_DIR_ENV):

@@ -280,7 +280,8 @@ def run_stage(run: StageRun, info: DistInfo | None = None) -> Path:
     if r.data in SYNTH_MODES and run.root is None and run.num_workers is None:
         workers = max(workers, 2)  # rendering on the fly: keep it off the training thread
     opts = LoopOptions(out_dir=run.out_dir, steps=r.steps, batch_size=r.batch_size, optimizer=r.optimizer,
-                       seed=run.seed, resume=run.resume, ckpt_every=r.ckpt_every, log_every=r.log_every,
+                       seed=run.seed, resume=run.resume, ckpt_every=r.ckpt_every, ckpt_minutes=r.ckpt_minutes,
+                       log_every=r.log_every,
                        sample_every=r.sample_every if run.rerun_path else 0, grad_clip=r.grad_clip,
                        num_workers=workers, amp=run.amp, rerun_path=run.rerun_path, desc=r.name,
                        progress=run.progress)
@@ -329,7 +330,8 @@ def run_recipe(preset: str, out_dir: Path, root: Path | None = None, seed: int =
                device: str = "auto", amp: bool = False, rerun_path: Path | None = None,
                steps: int | None = None, batch_size: int | None = None, lr: float | None = None,
                num_scenes: int | None = None, num_workers: int | None = None, progress: bool = True,
-               real_roots: list[Path] | None = None) -> list[Path]:
+               real_roots: list[Path] | None = None, ckpt_every: int | None = None,
+               ckpt_minutes: float | None = None) -> list[Path]:
     """All stages of ``preset``'s recipe into OUT/<stage name>. With ``resume``, finished
     stages are skipped and the interrupted one continues from its OUT/runs/<name>/last.
     The ``real-pairs`` stages run only with ``real_roots`` (folders of rectified pairs)."""
@@ -341,6 +343,10 @@ def run_recipe(preset: str, out_dir: Path, root: Path | None = None, seed: int =
               if s.data != "real-pairs" or real_roots]
     if num_scenes is not None:
         stages = [replace(s, num_scenes=num_scenes) for s in stages]
+    if ckpt_every is not None:
+        stages = [replace(s, ckpt_every=ckpt_every) for s in stages]
+    if ckpt_minutes is not None:
+        stages = [replace(s, ckpt_minutes=ckpt_minutes) for s in stages]
     cache = root if root is not None else out_dir / "synth-cache"
     synth_stages = [s for s in stages if s.data in SYNTH_MODES]
     if info.is_main and synth_stages:
