@@ -179,9 +179,12 @@ def test_serve_rrd_stop_leaves_no_viewer_running(tmp_path):
     assert port_is_free("127.0.0.1", grpc_port)
 
 
-def test_svs_log_serve_cli_serves_the_web_viewer_and_stops_on_ctrl_c(tmp_path):
-    """The whole `svs log --serve` path: model, recording, server; Ctrl+C (SIGINT) stops
-    the server and its viewer binary, and the command exits 0."""
+@pytest.mark.parametrize("signame, code", [
+    ("SIGINT", 130), ("SIGTERM", 143), pytest.param("SIGHUP", 129, marks=pytest.mark.slow)])
+def test_svs_log_serve_cli_serves_the_web_viewer_and_stops_on_signals(tmp_path, signame, code):
+    """The whole `svs log --serve` path: model, recording, server; Ctrl+C (SIGINT), SIGTERM
+    and SIGHUP stop the server and its viewer binary, remove the temp .rrd folder, and the
+    command exits 128 + signal (issue 12: SIGTERM used to leave both behind)."""
     import signal
     import time
     import urllib.request
@@ -191,10 +194,13 @@ def test_svs_log_serve_cli_serves_the_web_viewer_and_stops_on_ctrl_c(tmp_path):
 
     image = tmp_path / "frame.png"
     write_image_rgb(image, textured_image(H, W, 3))
-    web_port, grpc_port = 20000 + os.getpid() % 500, 20600 + os.getpid() % 300
+    offset = {"SIGINT": 0, "SIGTERM": 100, "SIGHUP": 200}[signame]
+    web_port, grpc_port = 20000 + offset + os.getpid() % 100, 20600 + offset + os.getpid() % 100
     svs = Path(sys.executable).with_name("svs")
+    tmp = tmp_path / "tmp"  # the temp .rrd folder goes here, and must be gone after
+    tmp.mkdir()
     proc = subprocess.Popen([str(svs), "log", str(image), "--serve", "--web-port", str(web_port),
-                             "--grpc-port", str(grpc_port)],
+                             "--grpc-port", str(grpc_port)], env={**os.environ, "TMPDIR": str(tmp)},
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         page, deadline = None, time.time() + 90
@@ -207,11 +213,14 @@ def test_svs_log_serve_cli_serves_the_web_viewer_and_stops_on_ctrl_c(tmp_path):
         assert page is not None, f"no web viewer on port {web_port}: {proc.poll()} {proc.stderr.read() if proc.poll() is not None else ''}"
         assert "<html" in page.lower()
         assert not port_is_free("127.0.0.1", grpc_port)
+        assert [p.name[:8] for p in tmp.iterdir()] == ["svs-rrd-"]
     finally:
-        proc.send_signal(signal.SIGINT)
+        proc.send_signal(getattr(signal, signame))
         _, err = proc.communicate(timeout=30)
-    assert proc.returncode == 0, err
+    assert proc.returncode == code, err
+    assert "Traceback" not in err
     assert f"127.0.0.1:{web_port}" in err  # the URL it printed
+    assert list(tmp.iterdir()) == [], "the temp .rrd folder was left behind"
     time.sleep(0.5)
     left = subprocess.run(["pgrep", "-f", f"--web-viewer-port {web_port}"], capture_output=True, text=True)
     assert left.stdout.strip() == "", f"viewer processes left running: {left.stdout}"
