@@ -127,7 +127,8 @@ def selection_export_form(prob: torch.Tensor, image: torch.Tensor, padding: str 
     num_disp, width = prob.shape[1], image.shape[-1]
     if num_disp > 1:
         mode = "constant" if padding == "zeros" else "replicate"
-        padded = torch.nn.functional.pad(image, (0, num_disp - 1), mode=mode)
+        # (replicate padding takes both spatial axes; the rows get none)
+        padded = torch.nn.functional.pad(image, (0, num_disp - 1, 0, 0), mode=mode)
     else:
         padded = image
     right = prob[:, :1] * image
