@@ -10,20 +10,22 @@ from svs_model.camera import Camera
 EPS_DISPARITY_PX = 1e-6
 
 
-def disparity_to_depth(disparity_px: np.ndarray, fx: float, baseline_m: float,
-                       invalid_value: float = 0.0) -> np.ndarray:
+def disparity_to_depth(disparity_px: np.ndarray, fx: float, baseline_m: float) -> np.ndarray:
     """depth_m = fx * baseline_m / disparity_px.
+
+    Zero (or negative) disparity is a point at infinity, so it maps to depth +inf, as the
+    authors' f*B/0 (``test_svs_end2end.m``); capping then sends it to the cap's maximum,
+    never to the nearest depth. A NaN or +inf disparity (no usable estimate) gives NaN.
 
     Args:
         disparity_px: (...) disparity in pixels of the image ``fx`` refers to.
         fx: focal length in pixels. baseline_m: stereo baseline in metres.
-        invalid_value: depth written where disparity <= 0 or not finite.
     Returns:
-        (...) float32 depth in metres.
+        (...) float32 depth in metres (+inf where disparity <= 0, NaN where it is NaN / +inf).
     """
     d = np.asarray(disparity_px, dtype=np.float64)
     ok = np.isfinite(d) & (d > EPS_DISPARITY_PX)
-    depth = np.full(d.shape, invalid_value, dtype=np.float64)
+    depth = np.where(np.isnan(d) | (d == np.inf), np.nan, np.inf)
     depth[ok] = fx * baseline_m / d[ok]
     return depth.astype(np.float32)
 

@@ -59,7 +59,9 @@ def test_eval_depth_matches_library(depth_npz, tmp_path, cap, crop):
                                    "--cap", str(cap), "--crop", crop, "--json", str(out)])
     assert res.exit_code == 0, res.output
     payload = json.loads(out.read_text())
-    assert set(payload) == DEPTH_KEYS | {"resized_frames"}
+    assert set(payload) == DEPTH_KEYS | {"resized_frames", "gt_depth", "zero_disparity"}
+    assert payload.pop("zero_disparity").startswith("disparity <= 0 -> depth +inf")
+    assert payload.pop("gt_depth") == "as given (--gt)"
     # the fixture's predictions are half the GT's size: the JSON says which were resized
     assert payload.pop("resized_frames") == sorted(preds)
     expect = evaluate_depth_frames(preds, gts, cap=cap, crop=crop)

@@ -31,8 +31,9 @@ def test_disparity_to_depth_hand_values():
     d = np.array([36.0, 72.0, 360.0, 0.0, -2.0, np.nan, np.inf])
     z = disparity_to_depth(d, fx=720.0, baseline_m=0.5)
     np.testing.assert_allclose(z[:3], [10.0, 5.0, 1.0], rtol=1e-6)
-    assert (z[3:] == 0).all() and z.dtype == np.float32
-    assert np.isinf(disparity_to_depth(np.array([0.0]), 720.0, 0.5, invalid_value=np.inf))[0]
+    # zero / negative disparity is a point at infinity (the authors' f*B/0); NaN and +inf
+    # disparity are no estimate
+    assert np.isposinf(z[3:5]).all() and np.isnan(z[5:]).all() and z.dtype == np.float32
 
 
 def test_depth_to_disparity_hand_values_and_inverse(rng):

@@ -147,6 +147,29 @@ def test_depth_set_rejects_bad_ids_and_values():
         evaluate_depth_frames(gt, gt, cap=70)
 
 
+def test_zero_disparity_scores_as_the_farthest_depth():
+    """The authors' rule (calError.m): depth = f*B/0 = inf, clamped to the cap's maximum.
+    10 % zero-disparity pixels on 40 m ground truth, the rest exact: computed by hand, every
+    zero pixel is a 80 m prediction (log ratio log 2), never a 0.001 m one (log 40000)."""
+    from svs_model.geometry import disparity_to_depth
+
+    fx, baseline = 720.0, 0.5
+    disp = np.full((10, 10), fx * baseline / 40.0)
+    disp[0, :] = 0.0  # 10 %
+    pred = disparity_to_depth(disp, fx, baseline)
+    assert np.isposinf(pred[0]).all()
+    gt = np.full((10, 10), 40.0)
+    m = evaluate_depth_frames({"f": pred}, {"f": gt}, cap=80, crop=None)
+    assert m["rmse_log"] == pytest.approx(np.sqrt(0.1 * np.log(2.0) ** 2), rel=1e-5)   # 0.219
+    assert m["abs_rel"] == pytest.approx(0.1 * 40.0 / 40.0, rel=1e-5)
+    assert m["rmse"] == pytest.approx(np.sqrt(0.1 * 40.0 ** 2), rel=1e-5)
+    assert m["a1"] == pytest.approx(0.9)
+    # the old rule (0 -> the minimum depth) would have given RMSE(log) 3.35
+    assert np.sqrt(0.1 * np.log(40.0 / 1e-3) ** 2) == pytest.approx(3.35, abs=0.01)
+    with pytest.raises(SVSError, match="-inf"):
+        evaluate_depth_frames({"f": -pred}, {"f": gt}, cap=80, crop=None)
+
+
 # ------------------------------------------------------------------ D1, EPE
 
 

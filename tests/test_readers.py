@@ -32,13 +32,17 @@ from svs_model.io_utils import write_kitti_disparity, write_pfm
 # ---------------------------------------------------------------- reference implementations
 
 
-def monodepth_depth_map(velo: np.ndarray, calib: dict, width: int, height: int) -> np.ndarray:
-    """monodepth's generate_depth_map, transcribed loop by loop (the independent reference)."""
+def monodepth_depth_map(velo: np.ndarray, calib: dict, width: int, height: int,
+                        vel_depth: bool = False) -> np.ndarray:
+    """monodepth2's generate_depth_map, transcribed loop by loop (the independent reference);
+    vel_depth=True is what its export_gt_depth.py uses for the Eigen split."""
     velo = velo[velo[:, 0] >= 0, :].astype(np.float64).copy()
     velo[:, 3] = 1.0
     p_velo2im = calib["P_rect_02"] @ calib["R_rect_00"] @ calib["Tr_velo_to_cam"]
     pts = (p_velo2im @ velo.T).T
     pts[:, :2] = pts[:, :2] / pts[:, 2][..., None]
+    if vel_depth:
+        pts[:, 2] = velo[:, 0]
     pts[:, 0] = np.round(pts[:, 0]) - 1
     pts[:, 1] = np.round(pts[:, 1]) - 1
     ok = (pts[:, 0] >= 0) & (pts[:, 1] >= 0) & (pts[:, 0] < width) & (pts[:, 1] < height)
@@ -208,9 +212,17 @@ def test_velodyne_depth_matches_monodepth_on_real_scan(real_data):
     calib = read_kitti_object_calib(frame / "calib.txt")
     pts = read_velodyne(frame / "velodyne.bin")
     assert pts.shape[1] == 4 and pts.dtype == np.float32 and len(pts) > 100000
-    ours = velodyne_depth(pts, calib, 1242, 375)
-    np.testing.assert_allclose(ours, monodepth_depth_map(pts, calib, 1242, 375), rtol=1e-5, atol=1e-5)
+    ours = velodyne_depth(pts, calib, 1242, 375)  # default: Velodyne x, as the authors
+    np.testing.assert_allclose(ours, monodepth_depth_map(pts, calib, 1242, 375, vel_depth=True),
+                               rtol=1e-5, atol=1e-5)
     assert 15000 < (ours > 0).sum() < 25000
+    cam_z = velodyne_depth(pts, calib, 1242, 375, axis="cam-z")
+    np.testing.assert_allclose(cam_z, monodepth_depth_map(pts, calib, 1242, 375), rtol=1e-5, atol=1e-5)
+    both = (ours > 0) & (cam_z > 0)
+    # the LiDAR sits ~0.27 m behind camera 2 on KITTI's rig: Velodyne x exceeds camera z
+    assert 0.2 < float(np.mean(ours[both] - cam_z[both])) < 0.35
+    with pytest.raises(SVSError, match="--gt-depth"):
+        velodyne_depth(pts, calib, 1242, 375, axis="z")
 
 
 # ---------------------------------------------------------------- fake KITTI raw drive
@@ -228,7 +240,7 @@ def test_velodyne_depth_on_constructed_points(tmp_path, rng):
     behind = velo_points_for_pixels([700], [200], [-5.0], info)
     assert behind[0, 0] < 0
     all_pts = np.vstack([pts, outside, behind])
-    depth = velodyne_depth(all_pts, info, 1242, 375)
+    depth = velodyne_depth(all_pts, info, 1242, 375, axis="cam-z")
     assert depth.dtype == np.float32 and depth.shape == (375, 1242)
     expected = {(0, 0): 5.0, (20, 10): 12.0, (170, 600): 33.0, (374, 1241): 70.0, (100, 300): 10.0,
                 (200, 700): 8.0}
@@ -236,6 +248,11 @@ def test_velodyne_depth_on_constructed_points(tmp_path, rng):
         assert depth[r, c] == pytest.approx(z, rel=1e-5)
     assert (depth > 0).sum() == len(expected)
     np.testing.assert_allclose(depth, monodepth_depth_map(all_pts, info, 1242, 375), rtol=1e-6)
+    # velo-x writes each kept point's Velodyne x (the nearest by that axis on a collision)
+    velo_x = velodyne_depth(all_pts, info, 1242, 375)
+    np.testing.assert_allclose(velo_x, monodepth_depth_map(all_pts, info, 1242, 375, vel_depth=True),
+                               rtol=1e-6)
+    assert velo_x[0, 0] == pytest.approx(float(pts[0, 0]), rel=1e-5)
 
 
 def test_kitti_raw_dataset_fake_drive(tmp_path, rng):
@@ -244,7 +261,7 @@ def test_kitti_raw_dataset_fake_drive(tmp_path, rng):
     depths = rng.uniform(3, 60, 50)
     pts = velo_points_for_pixels(cols, rows, depths, probe)
     info = write_fake_kitti_raw_drive(tmp_path, pts)  # list names .jpg, the files are .png
-    ds = KittiRawDataset(tmp_path, info["split"])
+    ds = KittiRawDataset(tmp_path, info["split"], gt_depth="cam-z")
     assert len(ds) == 1 and ds.ids == ["2000_01_01_drive_0001/0000000000"]
     s = ds[0]
     assert s.left.shape == s.right.shape == (375, 1242, 3)
@@ -256,6 +273,11 @@ def test_kitti_raw_dataset_fake_drive(tmp_path, rng):
     assert (s.depth_m[~hit] == 0).all()
     np.testing.assert_array_equal(s.valid, s.depth_m > 0)
     np.testing.assert_allclose(s.disparity_px[hit], s.camera.focal_baseline / expected[hit], rtol=1e-5)
+    # the default axis is Velodyne x for depth_m; disparity stays camera geometry (z)
+    sx = KittiRawDataset(tmp_path, info["split"])[0]
+    assert sx.meta["gt_depth"] == "velo-x" and s.meta["gt_depth"] == "cam-z"
+    np.testing.assert_allclose(sx.depth_m, velodyne_depth(pts, info, 1242, 375), rtol=1e-6)
+    np.testing.assert_array_equal(sx.disparity_px, s.disparity_px)
     # without a split file every frame of every drive is listed
     assert KittiRawDataset(tmp_path).ids == ds.ids
     with pytest.raises(IndexError):
@@ -267,7 +289,7 @@ def test_kitti_raw_dataset_scaled_copy(tmp_path, rng):
     info = write_fake_kitti_raw_drive(tmp_path, np.zeros((0, 4), np.float32), size_wh=(621, 188))
     pts = velo_points_for_pixels([100, 400], [50, 150], [10.0, 25.0], info)
     info = write_fake_kitti_raw_drive(tmp_path, pts, size_wh=(621, 188))
-    s = KittiRawDataset(tmp_path, info["split"])[0]
+    s = KittiRawDataset(tmp_path, info["split"], gt_depth="cam-z")[0]
     assert s.depth_m[50, 100] == pytest.approx(10.0, rel=1e-5)
     assert s.disparity_px[50, 100] == pytest.approx(721.5377 / 2 * 0.53272 / 10.0, rel=1e-3)
 

@@ -34,6 +34,8 @@ def eval_model(
     device: Annotated[str, typer.Option(help="torch device.")] = "cpu",
     precision: Annotated[str, typer.Option(help="fp32 | bf16 (bfloat16 convolutions).")] = "fp32",
     backend: Annotated[str, typer.Option(help=BACKEND_HELP)] = "torch",
+    gt_depth: Annotated[str, typer.Option("--gt-depth", help="LiDAR ground-truth axis: velo-x (the authors' and "
+                                          "monodepth2's, default) | cam-z (camera 2's z)")] = "velo-x",
 ) -> None:
     """Evaluate a method on a dataset: the seven depth metrics per cap and D1 / EPE."""
     import time
@@ -48,6 +50,7 @@ def eval_model(
     options.check_choice(method, ev.METHODS, "--method")
     options.check_choice(crop, ev.CROPS, "--crop")
     options.check_choice(precision, ev.PRECISIONS, "--precision")
+    options.check_choice(gt_depth, ev.GT_DEPTH_AXES, "--gt-depth")
     check_backend_options(backend, precision, device)
     caps = options.check_caps(cap)
     size_wh = options.parse_size(size)
@@ -58,7 +61,7 @@ def eval_model(
         raise SVSError(f"--batch-size: need at least 1, got {batch_size}")
     if json_out is not None:
         options.check_writable_file(json_out, "--json")
-    data = ev.open_dataset(dataset, root, num=num, seed=seed, size_wh=size_wh, split=split)
+    data = ev.open_dataset(dataset, root, num=num, seed=seed, size_wh=size_wh, split=split, gt_depth=gt_depth)
 
     pipeline, ckpt_info = None, None
     if method in ev.NETWORK_METHODS:
@@ -77,7 +80,9 @@ def eval_model(
         result = {"dataset": dataset, "root": None if root is None else str(root), "method": method,
                   "checkpoint": ckpt_info, "precision": precision if pipeline is not None else None,
                   "backend": backend if pipeline is not None else None,
-                  "crop": crop, "caps": list(caps), **scores,
+                  "crop": crop, "caps": list(caps),
+                  "gt_depth": ev.gt_depth_description(dataset, root, gt_depth),
+                  "zero_disparity": ev.ZERO_DISPARITY_RULE, **scores,
                   "meta": {"seed": seed if dataset == "synth" and root is None else None,
                            "size_wh": list(size_wh) if dataset == "synth" and root is None else None,
                            "seconds": time.perf_counter() - t0}}

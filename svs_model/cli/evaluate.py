@@ -76,7 +76,12 @@ def eval_depth(
     json_out: Annotated[Path | None, typer.Option("--json", help="also write the metrics here")] = None,
 ) -> None:
     """KITTI depth metrics (per image, then the mean), SPEC section 5."""
-    from svs_model.eval.depth_protocol import CAPS, CROPS, evaluate_depth_frames
+    from svs_model.eval.depth_protocol import (
+        CAPS,
+        CROPS,
+        ZERO_DISPARITY_RULE,
+        evaluate_depth_frames,
+    )
 
     if cap not in CAPS:
         raise SVSError(f"--cap: expected 80 or 50, got {cap}")
@@ -101,6 +106,9 @@ def eval_depth(
               "truth's size", file=sys.stderr)
     payload = {k: result[k] for k in DEPTH_KEYS}
     payload["resized_frames"] = resized
+    # precomputed maps: the caller's GT axis; +inf depth (zero disparity) scores as the cap's max
+    payload["gt_depth"] = "as given (--gt)"
+    payload["zero_disparity"] = ZERO_DISPARITY_RULE
     lo, hi = CAPS[cap]
     typer.echo(f"depth: {payload['n_frames']} frames, cap {lo:g}-{hi:g} m, crop {crop}"
                + (", median scaling" if median_scaling else ""))

@@ -24,6 +24,7 @@ def train(
     real: Annotated[list[Path] | None, typer.Option("--real", help="recipe: folders of real rectified pairs; adds the real-photo stages (tiny-real-smn, tiny-real-vsn, tiny-real-e2e)")] = None,
     photometric_weight: Annotated[float | None, typer.Option("--photometric-weight", help="weight of the self-supervised photometric reconstruction term (default: the recipe's)")] = None,
     proxy_filter: Annotated[str | None, typer.Option("--proxy-filter", help="real-pairs: none or depth-hints (keep an SGBM proxy label only where it rebuilds the left view better than the prediction)")] = None,
+    gt_depth: Annotated[str, typer.Option("--gt-depth", help="kitti-raw / kitti2015: LiDAR depth axis, velo-x (the authors', default) or cam-z")] = "velo-x",
     synth_cache: Annotated[Path | None, typer.Option("--synth-cache", help="real-pairs: SVS-Synth scene cache of the synthetic mix (default OUT/synth-cache)")] = None,
     steps: Annotated[int | None, typer.Option("--steps", help="optimiser steps (default: the recipe's)")] = None,
     batch_size: Annotated[int | None, typer.Option("--batch-size", help="samples per step and process")] = None,
@@ -66,6 +67,8 @@ def train(
         raise SVSError(f"--ckpt-minutes must be a finite number >= 0, got {ckpt_minutes}")
     if rerun is not None and rerun.suffix != ".rrd":
         raise SVSError(f"--rerun {rerun}: expected a .rrd file name")
+    if gt_depth not in ("velo-x", "cam-z"):
+        raise SVSError(f"--gt-depth: expected velo-x or cam-z, got {gt_depth!r}")
     roots = list(root or [])
     for r in roots:
         if data is not None and not data.startswith("synth-") and not r.is_dir():
@@ -102,7 +105,7 @@ def train(
 
     run_root = roots if data == "real-pairs" else (roots[0] if roots else None)
     run = StageRun(recipe=stage_recipe, preset=preset, out_dir=out, checkpoint_dir=out / f"{preset}-{stage}",
-                   root=run_root, seed=seed, synth_cache=synth_cache, resume=resume, device=device, amp=amp, rerun_path=rerun,
+                   root=run_root, seed=seed, synth_cache=synth_cache, gt_depth=gt_depth, resume=resume, device=device, amp=amp, rerun_path=rerun,
                    vsn_from=vsn_from, smn_from=smn_from, num_workers=workers, progress=progress,
                    batchnorm=batchnorm)
     run_stage(run)

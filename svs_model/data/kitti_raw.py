@@ -35,14 +35,22 @@ def read_velodyne(path: str | os.PathLike) -> np.ndarray:
     return np.fromfile(path, dtype="<f4").reshape(-1, 4)
 
 
+GT_DEPTH_AXES = ("velo-x", "cam-z")
+
+
 def velodyne_depth(points: np.ndarray, calib: dict, width: int, height: int,
-                   p_rect_key: str = "P_rect_02") -> np.ndarray:
+                   p_rect_key: str = "P_rect_02", axis: str = "velo-x") -> np.ndarray:
     """Sparse depth map of one scan in the rectified left image (SPEC section 5).
 
     Keeps points with x >= 0 (Velodyne frame), projects them with
     P_rect_02 @ R_rect_00 @ Tr_velo_to_cam, pixel = round(u) - 1, round(v) - 1 (monodepth's
     convention, to match KITTI's Matlab code), keeps in-bounds ones; when several land on
-    one pixel the nearest wins. Depth is the projective z, i.e. camera 2's z.
+    one pixel the nearest wins.
+
+    axis: ``velo-x`` (default) writes the point's Velodyne x, as the authors'
+    ``prepareTest.m`` (``velo_img(:,3) = velo(:,1)``) and monodepth2's
+    ``generate_depth_map(..., vel_depth=True)``; ``cam-z`` writes its projective z, camera
+    2's z (a point behind camera 2 then clears its pixel, as monodepth2's default).
 
     Args:
         points: (N, >=3) Velodyne points in metres. calib: a dict from ``read_kitti_*_calib``.
@@ -50,6 +58,8 @@ def velodyne_depth(points: np.ndarray, calib: dict, width: int, height: int,
     Returns:
         (height, width) float32 depth in metres, 0 = no point.
     """
+    if axis not in GT_DEPTH_AXES:
+        raise SVSError(f"--gt-depth: expected one of {', '.join(GT_DEPTH_AXES)}, got {axis!r}")
     pts = np.asarray(points, dtype=np.float64)
     pts = pts[pts[:, 0] >= 0]
     homog = np.hstack([pts[:, :3], np.ones((len(pts), 1))])
@@ -61,8 +71,9 @@ def velodyne_depth(points: np.ndarray, calib: dict, width: int, height: int,
         v = np.round(proj[:, 1] / z) - 1
     keep = (u >= 0) & (v >= 0) & (u < width) & (v < height)  # NaN/inf compare False
     flat = v[keep].astype(np.int64) * width + u[keep].astype(np.int64)
+    value = pts[:, 0] if axis == "velo-x" else z
     depth = np.full(width * height, np.inf)
-    np.minimum.at(depth, flat, z[keep])  # nearest wins on collisions
+    np.minimum.at(depth, flat, value[keep])  # nearest wins on collisions
     depth[~np.isfinite(depth)] = 0.0
     depth[depth < 0] = 0.0  # as monodepth: a point behind camera 2 clears its pixel
     return depth.reshape(height, width).astype(np.float32)
@@ -126,12 +137,17 @@ class KittiRawDataset:
         split_file: a split list (paths relative to ``root``); None lists every frame of
             every drive under ``root``.
         with_depth: project the Velodyne scan (SVSError if it is missing); False skips it.
+        gt_depth: ``velo-x`` (the authors' and monodepth2's axis, default) or ``cam-z``
+            (see ``velodyne_depth``).
     Samples: left/right (H, W, 3) uint8, depth_m (H, W) float32 (0 = none), disparity_px =
     fx * B / depth (0 = none), valid = depth > 0, camera from the drive's calibration.
     """
 
     def __init__(self, root: str | os.PathLike, split_file: str | os.PathLike | None = None,
-                 with_depth: bool = True):
+                 with_depth: bool = True, gt_depth: str = "velo-x"):
+        if gt_depth not in GT_DEPTH_AXES:
+            raise SVSError(f"--gt-depth: expected one of {', '.join(GT_DEPTH_AXES)}, got {gt_depth!r}")
+        self.gt_depth = gt_depth
         self.root = Path(root)
         if not self.root.is_dir():
             raise SVSError(f"{self.root}: KITTI raw folder not found")
@@ -174,12 +190,16 @@ class KittiRawDataset:
                                     "camera_source": "calib"})
         if self.with_depth:
             velo = velodyne_path_for(left_path)
-            depth = velodyne_depth(read_velodyne(velo), calib, *calib["image_size_wh"])
+            points = read_velodyne(velo)
+            maps = {axis: velodyne_depth(points, calib, *calib["image_size_wh"], axis=axis)
+                    for axis in {self.gt_depth, "cam-z"}}
             if (w, h) != calib["image_size_wh"]:
                 # nearest, values unchanged: depth does not scale with the image
-                depth = cv2.resize(depth, (w, h), interpolation=cv2.INTER_NEAREST_EXACT)
-            sample.depth_m = depth
-            sample.valid = depth > 0
-            sample.disparity_px = depth_to_disparity(depth, camera.fx, camera.baseline_m)
+                maps = {k: cv2.resize(m, (w, h), interpolation=cv2.INTER_NEAREST_EXACT) for k, m in maps.items()}
+            sample.depth_m = maps[self.gt_depth]
+            sample.valid = sample.depth_m > 0
+            # disparity is geometry: f * B over the camera's z, whichever axis depth_m uses
+            sample.disparity_px = depth_to_disparity(maps["cam-z"], camera.fx, camera.baseline_m)
             sample.meta["velodyne_path"] = str(velo)
+            sample.meta["gt_depth"] = self.gt_depth
         return sample

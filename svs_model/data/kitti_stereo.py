@@ -20,7 +20,7 @@ import numpy as np
 from svs_model.camera import kitti_default_camera
 from svs_model.data.calib import camera_from_calib, read_key_values, read_kitti_object_calib
 from svs_model.data.checks import check_index, check_size, read_rectified_pair
-from svs_model.data.kitti_raw import read_velodyne, velodyne_depth
+from svs_model.data.kitti_raw import GT_DEPTH_AXES, read_velodyne, velodyne_depth
 from svs_model.data.sample import StereoSample
 from svs_model.errors import SVSError
 from svs_model.geometry import depth_to_disparity
@@ -121,7 +121,10 @@ class KittiStereoDataset:
     there is no disparity map, disparity_px = fx * B / depth).
     """
 
-    def __init__(self, root: str | os.PathLike, split: str = "training"):
+    def __init__(self, root: str | os.PathLike, split: str = "training", gt_depth: str = "velo-x"):
+        if gt_depth not in GT_DEPTH_AXES:
+            raise SVSError(f"--gt-depth: expected one of {', '.join(GT_DEPTH_AXES)}, got {gt_depth!r}")
+        self.gt_depth = gt_depth
         self.root = Path(root)
         if not self.root.is_dir():
             raise SVSError(f"{self.root}: KITTI stereo folder not found")
@@ -159,12 +162,14 @@ class KittiStereoDataset:
             sample.obj_map = _read_obj_map(f.obj_map, w, h)
         if f.velodyne is not None and f.calib is not None and "Tr_velo_to_cam" in read_key_values(f.calib):
             calib = read_kitti_object_calib(f.calib)
-            depth = velodyne_depth(read_velodyne(f.velodyne), calib, w, h)
-            sample.depth_m = depth
+            points = read_velodyne(f.velodyne)
+            sample.depth_m = velodyne_depth(points, calib, w, h, axis=self.gt_depth)
             sample.meta["velodyne_path"] = str(f.velodyne)
+            sample.meta["gt_depth"] = self.gt_depth
             if sample.disparity_px is None:
-                sample.valid = depth > 0
-                sample.disparity_px = depth_to_disparity(depth, camera.fx, camera.baseline_m)
+                depth_z = velodyne_depth(points, calib, w, h, axis="cam-z")
+                sample.valid = depth_z > 0
+                sample.disparity_px = depth_to_disparity(depth_z, camera.fx, camera.baseline_m)
         return sample
 
 

@@ -16,10 +16,22 @@ For every frame, in this order:
    Eigen [0.3324324 h, 0.91351351 h, 0.0359477 w, 0.96405229 w], or none.
 4. Optional median scaling (off by default: SVS predicts metric depth):
    pred *= median(gt[mask]) / median(pred[mask]).
-5. Predictions are clamped to [min_depth, max_depth].
+5. Predictions are clamped to [min_depth, max_depth]. A zero (or negative) predicted
+   disparity is depth +inf (f*B/0, ``geometry.disparity_to_depth``), which the clamp
+   turns into max_depth, as the authors' ``test_svs_end2end.m`` / ``calError.m`` do: a
+   missing estimate scores as the farthest depth, never as the nearest.
 6. The seven metrics (``metrics.depth_errors``) are computed on the masked pixels.
 
 The set's result is the MEAN OVER IMAGES of the per-image metrics (not pixel-weighted).
+
+LiDAR ground truth (KITTI raw, the Eigen split) takes the depth of a Velodyne point as
+its Velodyne x coordinate (forward), as the authors' ``prepareTest.m``
+(``velo_img(:,3) = velo(:,1)``) and monodepth2's ``generate_depth_map(...,
+vel_depth=True)`` do: ``velo-x``, the default. ``cam-z`` takes the point's z in the
+rectified left camera instead (the geometric depth of the image). On KITTI the two
+differ by the offset between the LiDAR and the camera (x is ~0.27 m larger), which moves
+AbsRel by a few hundredths: compare only results that used the same axis (every result
+JSON says which, ``gt_depth``).
 """
 
 from __future__ import annotations
@@ -32,6 +44,9 @@ from svs_model.errors import SVSError
 from svs_model.eval.metrics import depth_errors
 
 CAPS: dict[int, tuple[float, float]] = {80: (1e-3, 80.0), 50: (1.0, 50.0)}
+# How zero disparity scores (step 5), recorded in every depth result's JSON.
+ZERO_DISPARITY_RULE = "disparity <= 0 -> depth +inf -> clamped to the cap's maximum"
+GT_DEPTH_AXES = ("velo-x", "cam-z")
 
 # (top, bottom, left, right) as fractions of (h, h, w, w)
 CROPS: dict[str, tuple[float, float, float, float]] = {
@@ -96,7 +111,7 @@ def depth_metrics(gt_m: np.ndarray, pred_m: np.ndarray, min_depth: float, max_de
     gt_v, pred_v = gt[mask], pred[mask]
     ratio = 1.0
     if median_scaling:                                                            # 4
-        ratio = float(np.median(gt_v) / np.median(pred_v))
+        ratio = float(np.median(gt_v) / np.median(pred_v[np.isfinite(pred_v)]))
         pred_v = pred_v * ratio
     pred_v = np.clip(pred_v, min_depth, max_depth)                                # 5
     out: dict[str, float] = dict(depth_errors(gt_v, pred_v))                      # 6
@@ -111,7 +126,7 @@ def evaluate_depth_frames(preds: Mapping[str, np.ndarray], gts: Mapping[str, np.
     """The protocol over a set: per image, then the mean over images.
 
     Args:
-        preds: frame id -> (h, w) predicted depth in metres (finite).
+        preds: frame id -> (h, w) predicted depth in metres (+inf allowed, no NaN).
         gts: frame id -> (H, W) ground-truth depth in metres (0 = no measurement).
         cap: 80 (0.001-80 m) or 50 (1-50 m). crop: "garg", "eigen" or None / "none".
     Returns:
@@ -124,8 +139,10 @@ def evaluate_depth_frames(preds: Mapping[str, np.ndarray], gts: Mapping[str, np.
     per_image = []
     for frame_id in sorted(gts):
         pred = check_depth_array(f"prediction {frame_id!r}", preds[frame_id])
-        if not np.isfinite(pred).all():
-            raise SVSError(f"prediction {frame_id!r}: contains NaN or inf values")
+        # +inf is what zero disparity means (step 5); NaN or -inf is no depth at all
+        if np.isnan(pred).any() or np.isneginf(pred).any():
+            raise SVSError(f"prediction {frame_id!r}: contains NaN or -inf values "
+                           "(+inf is allowed: zero disparity, scored as the cap's maximum)")
         check_depth_array(f"ground truth {frame_id!r}", gts[frame_id])
         try:
             per_image.append(depth_metrics(gts[frame_id], pred, min_depth, max_depth,

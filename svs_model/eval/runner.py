@@ -16,7 +16,7 @@ import numpy as np
 from svs_model.camera import Camera
 from svs_model.data.sample import StereoSample
 from svs_model.errors import SVSError
-from svs_model.eval.depth_protocol import CAPS
+from svs_model.eval.depth_protocol import CAPS, GT_DEPTH_AXES, ZERO_DISPARITY_RULE  # noqa: F401  (re-exported)
 from svs_model.synth.scene import TEST_SEED_OFFSET as TEST_SEED_BASE
 
 METHODS = ("svs", "prob_disp", "stereo_gt_right", "bm", "sgbm")
@@ -110,11 +110,13 @@ def find_split_file(root: Path, split: Path | None) -> Path:
 
 
 def open_dataset(name: str, root: Path | None, num: int | None = None, seed: int = TEST_SEED_BASE,
-                 size_wh: tuple[int, int] = DEFAULT_SIZE_WH, split: Path | None = None):
+                 size_wh: tuple[int, int] = DEFAULT_SIZE_WH, split: Path | None = None,
+                 gt_depth: str = "velo-x"):
     """The evaluation set ``name`` as a sequence of ``StereoSample`` (first ``num`` items).
 
     ``synth`` without a root renders ``num`` (default 40) fresh test scenes; with a root it
     reads any layout ``svs synth`` writes. The other names read their real-data layouts.
+    gt_depth: the axis of LiDAR ground truth (``velo-x`` or ``cam-z``, see depth_protocol).
     """
     if name not in DATASETS:
         raise SVSError(f"--dataset: unknown value {name!r}; choose one of {', '.join(DATASETS)}")
@@ -134,11 +136,11 @@ def open_dataset(name: str, root: Path | None, num: int | None = None, seed: int
     if kind == "kitti-eigen":
         from svs_model.data.kitti_raw import KittiRawDataset
 
-        dataset = KittiRawDataset(root, find_split_file(root, split))
+        dataset = KittiRawDataset(root, find_split_file(root, split), gt_depth=gt_depth)
     elif kind == "kitti2015":
         from svs_model.data.kitti_stereo import KittiStereoDataset
 
-        dataset = KittiStereoDataset(root)
+        dataset = KittiStereoDataset(root, gt_depth=gt_depth)
     elif kind == "sceneflow":
         from svs_model.data.sceneflow import SceneFlowDataset
 
@@ -289,9 +291,18 @@ def gt_disparity_valid(sample: StereoSample) -> np.ndarray:
     return valid
 
 
+def gt_depth_description(dataset_name: str, root: Path | None, gt_depth: str) -> str:
+    """What the depth ground truth of an evaluation is, for its JSON."""
+    if dataset_name == "synth" and root is None:
+        return "dense rendered depth (camera z)"
+    if dataset_name in ("kitti-eigen", "kitti2015") or (dataset_name == "synth" and root is not None):
+        return gt_depth
+    return "from disparity (camera z)"
+
+
 def predicted_depth_m(disparity_px: np.ndarray, camera: Camera) -> np.ndarray:
-    """depth = focal * baseline / disparity (0 where the disparity is 0); the metric clamps
-    predictions to the cap, so a missing estimate counts as the nearest allowed depth."""
+    """depth = focal * baseline / disparity; zero disparity is +inf, which the protocol's
+    clamp turns into the cap's maximum (the authors' rule, ``ZERO_DISPARITY_RULE``)."""
     from svs_model.geometry import disparity_to_depth
 
     return disparity_to_depth(disparity_px, camera.fx, camera.baseline_m)

@@ -216,13 +216,15 @@ def _kitti_raw_train_split(root: Path) -> Path | None:
     return None
 
 
-def open_kitti_raw_train(root: Path):
+def open_kitti_raw_train(root: Path, gt_depth: str = "velo-x"):
     """KITTI raw training frames: the Eigen train list in ROOT when present, else every
-    frame under ROOT minus those of ROOT/eigen_test_files.txt (never train on test frames)."""
+    frame under ROOT minus those of ROOT/eigen_test_files.txt (never train on test frames).
+    gt_depth: the LiDAR depth axis (``velo-x`` | ``cam-z``); the disparity GT the networks
+    train on is camera geometry either way."""
     from svs_model.data.kitti_raw import KittiRawDataset, read_split
 
     split = _kitti_raw_train_split(root)
-    ds = KittiRawDataset(root, split)
+    ds = KittiRawDataset(root, split, gt_depth=gt_depth)
     test_list = root / "eigen_test_files.txt"
     if split is None and test_list.is_file():
         test = {Path(a).with_suffix("").as_posix() for a, _ in read_split(test_list)}
@@ -280,7 +282,8 @@ def open_real_pairs(root, split: str, labels: bool, cache_dir: Path | None):
     return ProxyLabelledSource(ds, cache_dir)
 
 
-def open_source(data: str, root: str | os.PathLike | None, size_wh: tuple[int, int], num_scenes: int = 200):
+def open_source(data: str, root: str | os.PathLike | None, size_wh: tuple[int, int], num_scenes: int = 200,
+                gt_depth: str = "velo-x"):
     """The training samples of ``--data`` (SVS-Synth renders at ``size_wh``; ROOT is then the
     scene cache, optional)."""
     if data in SYNTH_MODES:
@@ -292,11 +295,11 @@ def open_source(data: str, root: str | os.PathLike | None, size_wh: tuple[int, i
     if not root.is_dir():
         raise SVSError(f"{root}: --root folder not found")
     if data == "kitti-raw":
-        return open_kitti_raw_train(root)
+        return open_kitti_raw_train(root, gt_depth)
     if data == "kitti2015":
         from svs_model.data.kitti_stereo import KittiStereoDataset
 
-        return KittiStereoDataset(root)
+        return KittiStereoDataset(root, gt_depth=gt_depth)
     if data == "sceneflow":
         from svs_model.data.sceneflow import SceneFlowDataset
 

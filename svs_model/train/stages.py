@@ -74,6 +74,7 @@ class StageRun:
     batchnorm: bool = False  # vsn stage: the authors' first VSN stage, BN in the branches
     synth_cache: Path | None = None  # real-pairs stages: scene cache of the synth mix
     proxy_cache: Path | None = None  # real-pairs stages: SGBM proxy-label cache
+    gt_depth: str = "velo-x"  # kitti-raw / kitti2015: the LiDAR depth axis
 
 
 # ----------------------------------------------------------------------------- step functions
@@ -268,7 +269,7 @@ def run_stage(run: StageRun, info: DistInfo | None = None) -> Path:
     if r.data == "real-pairs":
         train_source, val_source, held_out = open_real_sources(run, render_wh)
     else:
-        source = open_source(r.data, run.root, render_wh, r.num_scenes)
+        source = open_source(r.data, run.root, render_wh, r.num_scenes, gt_depth=run.gt_depth)
         train_source, val_source, held_out = open_val_source(r.data, source, run.root, render_wh, r.val_scenes)
     sparse = r.data in SPARSE_DATA
     train_set = stage_dataset(r.stage, train_source, cfg.vsn_size_wh, cfg.smn_size_wh, r.data,
@@ -298,7 +299,8 @@ def run_stage(run: StageRun, info: DistInfo | None = None) -> Path:
             "training_data": {"data": r.data, "root": str(run.root) if run.root else None,
                               "num_samples": len(train_source), "val_samples": len(val_source),
                               "val_held_out": held_out,
-                              "sparse_gt": sparse, "render_size_wh": list(render_wh)},
+                              "sparse_gt": sparse, "render_size_wh": list(render_wh),
+                              "gt_depth": run.gt_depth if r.data in ("kitti-raw", "kitti2015") else None},
             "sizes": {"vsn_wh": list(cfg.vsn_size_wh), "smn_wh": list(cfg.smn_size_wh),
                       "num_disparities": cfg.vsn.num_disparities},
             "recipe": r.to_dict(), "seed": run.seed, "world_size": info.world_size,
