@@ -1,9 +1,11 @@
 """README screenshots: headless Chromium (Debian's, software WebGL) on the viser explorer
 and on rerun's web viewer, both serving the `svs demo` outputs on 127.0.0.1.
 
-Usage: python demos/screenshots.py [--out docs/images] [--fake]
-(--fake: the tests' stand-in pipeline, when the networks are not importable).
-Each PNG is downscaled until it is under 300 KB.
+Usage: python demos/screenshots.py [--out docs/images] [--checkpoint NAME|DIR] [--real DIR] [--fake]
+(--checkpoint: the model to show, default the shipped one; --real: a KITTI 2015 frame folder
+with image_2.png, image_3.png and disp_occ_0.png, shown first when it exists, default
+../shared/data/real/kitti2015/000000_10; --fake: the tests' stand-in pipeline, when the
+networks are not importable). Each PNG is downscaled until it is under 300 KB.
 """
 
 from __future__ import annotations
@@ -46,31 +48,60 @@ def save_small_png(png: bytes, path: Path) -> None:
     print(f"wrote {path} ({buf.size / 1e3:.0f} KB, {img.shape[1]}x{img.shape[0]})")
 
 
+REAL_FRAME = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "real" / "kitti2015" / "000000_10"
+
+
+def real_frame_result(folder: Path, pipeline):
+    """The KITTI 2015 frame in ``folder`` (left, right, GT disparity) through every method,
+    or None when the folder is absent."""
+    from svs_viz.frames import CameraSpec, FrameSource, compute_methods, load_frame
+
+    left = folder / "image_2.png"
+    if not left.is_file():
+        return None
+    right, gt = folder / "image_3.png", folder / "disp_occ_0.png"
+    source = FrameSource(left, right if right.is_file() else None, gt if gt.is_file() else None)
+    frame = load_frame(source, CameraSpec())
+    frame.name = f"kitti2015_{folder.name}"
+    return compute_methods(pipeline, frame)
+
+
 def main(out: Annotated[Path, typer.Option()] = Path("docs/images"),
+         checkpoint: Annotated[str | None, typer.Option(help="Checkpoint to show (default: shipped).")] = None,
+         real: Annotated[Path, typer.Option(help="KITTI 2015 frame folder shown first.")] = REAL_FRAME,
          fake: Annotated[bool, typer.Option()] = False) -> None:
     from playwright.sync_api import sync_playwright
 
     from svs_viz.demo import run_demo
+    from svs_viz.frames import open_pipeline
     from svs_viz.rerun_log import serve_rrd, stop_server
     from svs_viz.viser_app import Explorer, start_server
 
-    pipeline = None
     if fake:
         sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
         from viz_fakes import FakePipeline
 
         pipeline = FakePipeline()
+    else:
+        pipeline = open_pipeline(checkpoint)
     work = Path(tempfile.mkdtemp(prefix="svs-shots-"))
     outputs = run_demo(work, pipeline=pipeline)
-    res = outputs.results
+    res = list(outputs.results)
+    first = real_frame_result(real, pipeline)
+    if first is not None:
+        print(f"showing the real frame {real} first")
+        res.insert(0, first)
     server = start_server("127.0.0.1", free_port())
-    app = Explorer(server, lambda i: res[i], len(res), [r.frame.name for r in res], out_dir=work)
+    app = Explorer(server, lambda i: res[i], len(res), [r.frame.name for r in res], out_dir=work,
+                   pipeline=pipeline)
     if app.visible_points == 0 and "ground truth" in app.method.options:
         print("note: the SVS cloud is empty (untrained weights?); showing the ground-truth cloud")
         app.method.value = "ground truth"
     app.depth_cap.value = 50.0
+    app.colour_mode.value = "RGB"
     h, w = res[0].frame.image.shape[:2]
-    app.select_pixel(w // 2, int(h * 0.8))
+    app.select_pixel(int(w * 0.6), int(h * 0.75))
+    app.reset_view()
     web_port, grpc_port = free_port(), free_port()
     proc = serve_rrd(outputs.rrd, "127.0.0.1", web_port, grpc_port, wait=False)
     try:
@@ -84,7 +115,7 @@ def main(out: Annotated[Path, typer.Option()] = Path("docs/images"),
             page = browser.new_page(viewport={"width": 1400, "height": 860})
             page.goto(f"http://127.0.0.1:{web_port}/?url=rerun%2Bhttp%3A%2F%2F127.0.0.1%3A{grpc_port}%2Fproxy")
             page.wait_for_timeout(25_000)   # wasm viewer download + compile + data
-            save_small_png(page.screenshot(), out / "rerun_viewer.png")
+            save_small_png(page.screenshot(timeout=180_000), out / "rerun_viewer.png")
             browser.close()
     finally:
         stop_server(proc)

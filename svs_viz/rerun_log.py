@@ -7,6 +7,7 @@ Entity layout (all under the recording root):
     depth                                         rr.DepthImage(meter=1, depth_range=(0, cap))
     entropy                                       rr.Image (0 .. log D)
     metrics/<name>/<method>                       rr.Scalars (D1-all %, AbsRel) when GT is given
+    metrics/table                                 rr.TextDocument (markdown): this frame's metrics
     world                                         rr.ViewCoordinates.RDF (OpenCV camera frame)
     world/camera                                  rr.Transform3D (the camera at the origin)
     world/camera/image                            rr.Pinhole + rr.Image (the frustum)
@@ -55,8 +56,10 @@ class LogSettings:
     point_stride: int = 2
 
 
-def blueprint(has_gt: bool = True, has_right: bool = True):
-    """Default layout: 2D panels on the left, tensor + 3D + metrics on the right."""
+def blueprint(has_gt: bool = True, has_right: bool = True, several_frames: bool = True):
+    """Default layout: 2D panels on the left, tensor + 3D + metrics on the right. The
+    metrics are a table of the frame shown; curves over frames only with several frames."""
+    import rerun as rr
     import rerun.blueprint as rrb
 
     views_2d = [rrb.Spatial2DView(origin="input", name="input"),
@@ -70,10 +73,21 @@ def blueprint(has_gt: bool = True, has_right: bool = True):
     if has_gt:
         views_2d.append(rrb.Spatial2DView(origin="error", name="error (KITTI log colours)"))
     right_col = [rrb.Spatial3DView(origin="world", name="point cloud"),
-                 rrb.TensorView(origin="prob_volume", name="probability volume P_d")]
+                 # the slice is (height, width) and fills the view keeping its aspect, so the
+                 # dimension labels sit beside it rather than over it
+                 rrb.TensorView(origin="prob_volume", name="probability volume P_d",
+                                slice_selection=rrb.archetypes.TensorSliceSelection(
+                                    width=2, height=1,
+                                    indices=[rr.encodings.TensorDimensionIndexSelection(0, 0)]),
+                                view_fit=rrb.archetypes.TensorViewFit("FillKeepAspectRatio"))]
     if has_gt:
-        right_col.append(rrb.Horizontal(rrb.TimeSeriesView(origin="metrics/d1_all", name="D1-all %"),
-                                        rrb.TimeSeriesView(origin="metrics/abs_rel", name="AbsRel")))
+        table = rrb.TextDocumentView(origin="metrics/table", name="metrics of this frame")
+        if several_frames:
+            right_col.append(rrb.Horizontal(
+                table, rrb.TimeSeriesView(origin="metrics/d1_all", name="D1-all %"),
+                rrb.TimeSeriesView(origin="metrics/abs_rel", name="AbsRel")))
+        else:
+            right_col.append(table)
     return rrb.Blueprint(
         rrb.Horizontal(rrb.Grid(*views_2d, grid_columns=2),
                        rrb.Vertical(*right_col, row_shares=[3, 2, 1][:len(right_col)]),
@@ -115,6 +129,18 @@ def frame_metrics(result: FrameResult, depth_cap_m: float) -> dict[str, dict[str
     return out
 
 
+def metrics_markdown(metrics: dict[str, dict[str, float]]) -> str:
+    """``frame_metrics`` as a markdown table: one row per method."""
+    methods = list(dict.fromkeys(m for per in metrics.values() for m in per))
+    rows = ["| method | D1-all % | AbsRel |", "|---|---:|---:|"]
+    for m in methods:
+        d1 = metrics.get("d1_all", {}).get(m)
+        ar = metrics.get("abs_rel", {}).get(m)
+        rows.append(f"| {m} | {'-' if d1 is None else f'{d1:.2f}'} | "
+                    f"{'-' if ar is None else f'{ar:.3f}'} |")
+    return "\n".join(rows)
+
+
 def log_frame(rec, index: int, result: FrameResult, settings: LogSettings) -> None:
     """Log every layer of one frame at ``frame`` = ``index`` into recording ``rec``."""
     import rerun as rr
@@ -139,9 +165,13 @@ def log_frame(rec, index: int, result: FrameResult, settings: LogSettings) -> No
     if GROUND_TRUTH in result.disparities:
         rec.log("error", rr.Image(error_panel(result.disparities[SVS], frame.gt_disparity_px,
                                               frame.gt_valid)))
-        for name, per_method in frame_metrics(result, settings.depth_cap_m).items():
+        metrics = frame_metrics(result, settings.depth_cap_m)
+        for name, per_method in metrics.items():
             for slug, value in per_method.items():
                 rec.log(f"metrics/{name}/{slug}", rr.Scalars(value))
+        if metrics:
+            rec.log("metrics/table", rr.TextDocument(metrics_markdown(metrics),
+                                                     media_type=rr.MediaType.MARKDOWN))
     rec.log("world/camera/image", _pinhole(frame.camera), rr.Image(frame.image))
     pts, cols, _ = point_cloud(depth, frame.camera, frame.image, depth_cap_m=settings.depth_cap_m,
                                stride=settings.point_stride)
@@ -163,14 +193,14 @@ def new_recording(recording_id: str | None = None):
 
 def write_rrd(results: Iterable[FrameResult], out: str | os.PathLike,
               settings: LogSettings = LogSettings(), has_gt: bool = True,
-              has_right: bool = True) -> Path:
+              has_right: bool = True, several_frames: bool = True) -> Path:
     """Log ``results`` (frame 0, 1, ...) into ``out`` (.rrd), atomically. Returns ``out``."""
     out = Path(out)
     if out.suffix != ".rrd":
         raise SVSError(f"{out}: --rrd output must end in .rrd")
     with atomic_path(out) as tmp:
         rec = new_recording()
-        rec.save(tmp, default_blueprint=blueprint(has_gt, has_right))
+        rec.save(tmp, default_blueprint=blueprint(has_gt, has_right, several_frames))
         _log_static(rec)
         n = 0
         for i, result in enumerate(results):
@@ -184,10 +214,10 @@ def write_rrd(results: Iterable[FrameResult], out: str | os.PathLike,
 
 
 def spawn_viewer(results: Iterable[FrameResult], settings: LogSettings = LogSettings(),
-                 has_gt: bool = True, has_right: bool = True) -> None:
+                 has_gt: bool = True, has_right: bool = True, several_frames: bool = True) -> None:
     """Stream ``results`` to a native rerun viewer started for the purpose."""
     rec = new_recording()
-    rec.spawn(default_blueprint=blueprint(has_gt, has_right))
+    rec.spawn(default_blueprint=blueprint(has_gt, has_right, several_frames))
     _log_static(rec)
     for i, result in enumerate(results):
         log_frame(rec, i, result, settings)

@@ -241,3 +241,28 @@ def test_serve_rrd_refuses_a_port_another_server_listens_on(tmp_path):
             serve_rrd(tmp_path / "x.rrd", "127.0.0.1", web_port=port + 1 if port < 65535 else port - 1,
                       grpc_port=port, wait=False)
     assert port_is_free("127.0.0.1", port)
+
+
+def test_metrics_table_and_single_frame_layout(tmp_path):
+    """One frame: the metrics are a markdown table, no near-empty time-series plots."""
+    from rerun import chunk
+
+    from svs_viz.rerun_log import metrics_markdown
+
+    res = make_result(0)
+    table = metrics_markdown(frame_metrics(res, 80.0))
+    assert table.splitlines()[0] == "| method | D1-all % | AbsRel |" and "| svs |" in table
+    out = write_rrd([res], tmp_path / "one.rrd", several_frames=False)
+    ents = {c.entity_path for c in chunk.RrdReader(out).stream().to_chunks()}
+    assert "/metrics/table" in ents
+
+    def views(node) -> list[str]:
+        kids = getattr(node, "contents", None)
+        if kids is not None and not isinstance(kids, str):
+            return [v for k in kids for v in views(k)]
+        return [type(node).__name__]
+
+    single = views(blueprint(True, True, several_frames=False).root_container)
+    several = views(blueprint(True, True, several_frames=True).root_container)
+    assert "TextDocumentView" in single and "TimeSeriesView" not in single
+    assert "TextDocumentView" in several and "TimeSeriesView" in several

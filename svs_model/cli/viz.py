@@ -111,7 +111,7 @@ def log(
     has_right = any(s.right for s in sources)
     stream = results.iter_results(skip_bad=len(sources) > 1)
     if spawn:
-        spawn_viewer(stream, settings, has_gt, has_right)
+        spawn_viewer(stream, settings, has_gt, has_right, len(sources) > 1)
         return
     tmp_dir = None
     # every way out (Ctrl+C, SIGTERM, SIGHUP, an error) stops the viewer and removes the temp .rrd
@@ -120,7 +120,7 @@ def log(
             if rrd is None:
                 tmp_dir = temp_rrd_dir()
             out = rrd if rrd is not None else tmp_dir / "svs.rrd"
-            write_rrd(stream, out, settings, has_gt, has_right)
+            write_rrd(stream, out, settings, has_gt, has_right, len(sources) > 1)
             if rrd is not None:
                 typer.echo(f"wrote {out} ({len(sources)} frame(s)); open with: rerun {out}")
             if serve:
