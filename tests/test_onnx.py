@@ -20,9 +20,9 @@ from svs_model.errors import SVSError
 from svs_model.io_utils import load_npy, write_image_rgb
 from svs_model.networks import SVSNet
 from svs_model.networks.vsn import channel_softmax_export_form
-from svs_model.ops import correlation1d, selection
+from svs_model.ops import correlation1d, primitive_disparity, selection
 from svs_model.ops.correlation import correlation1d_export_form
-from svs_model.ops.selection import selection_export_form
+from svs_model.ops.selection import primitive_disparity_export_form, selection_export_form
 from svs_model.pipeline import load_pipeline
 
 onnx = pytest.importorskip("onnx")
@@ -99,6 +99,12 @@ def test_correlation_export_form_equals_the_op(symmetric, max_disp, width):
     left, right = (torch.randn(1, 16, 48, 160, generator=gen) for _ in range(2))
     torch.testing.assert_close(correlation1d_export_form(left, right, 20, symmetric),
                                correlation1d(left, right, 20, symmetric), rtol=1e-5, atol=1e-6)
+
+
+def test_primitive_disparity_export_form_equals_the_op():
+    prob = torch.softmax(torch.randn(2, 13, 4, 6, dtype=torch.float64), 1)
+    torch.testing.assert_close(primitive_disparity_export_form(prob), primitive_disparity(prob),
+                               rtol=1e-12, atol=1e-12)
 
 
 def test_channel_softmax_export_form_equals_softmax():

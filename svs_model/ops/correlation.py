@@ -216,20 +216,25 @@ def correlation1d(
 def correlation1d_export_form(
     left: torch.Tensor, right: torch.Tensor, max_displacement: int = 40, symmetric: bool = True
 ) -> torch.Tensor:
-    """The same correlation from standard operators only (Pad, Slice, Mul, ReduceMean,
-    Concat), what ``correlation1d`` runs while ``torch.onnx.export`` traces it.
+    """The same correlation from standard operators only (Transpose, MatMul, Gather, Mul),
+    what ``correlation1d`` runs while ``torch.onnx.export`` traces it.
 
-    Shapes as ``correlation1d``: (B, C, H, W) twice -> (B, K, H, W). One shifted product
-    per displacement: K products of C x H x W, against a batched matmul's H x W x W x C
-    (more arithmetic for every preset, whose W exceeds K), and no gather of a band.
-    Forward only.
+    Shapes as ``correlation1d``: (B, C, H, W) twice -> (B, K, H, W). Per image row one
+    W x W product of all column pairs (a batched MatMul over B x H rows), then the band of
+    K diagonals gathered by constant indices and zeroed where j - d leaves the image. K
+    shifted products would be cheaper in arithmetic but are ~3K small memory-bound
+    operators: 3x (tiny) to 12x (paper) slower in ONNX Runtime. Forward only.
     """
+    batch, chans, height, width = left.shape
+    # the spatial size is fixed per exported file: Python ints make the indices constants
+    chans, width = int(chans), int(width)
     d_min = -max_displacement if symmetric else 0
-    width = left.shape[-1]
-    # padded column p holds right column p - max_displacement (zero outside the image)
-    padded = torch.nn.functional.pad(right, (max_displacement, max_displacement))
-    channels = [
-        (left * padded[..., max_displacement - d : max_displacement - d + width]).mean(1, keepdim=True)
-        for d in range(d_min, max_displacement + 1)
-    ]
-    return torch.cat(channels, 1)
+    disps = torch.arange(d_min, max_displacement + 1, device=left.device)
+    cols = torch.arange(width, device=left.device)
+    src = cols[:, None] - disps[None, :]  # (W, K): right column j - d
+    valid = ((src >= 0) & (src < width)).to(left.dtype)
+    flat = (cols[:, None] * width + src.clamp(0, width - 1)).reshape(-1)
+    products = torch.matmul(left.permute(0, 2, 3, 1), right.permute(0, 2, 1, 3)) * (1.0 / chans)
+    band = products.reshape(batch, height, width * width).index_select(2, flat)
+    band = band.reshape(batch, height, width, -1) * valid  # (B, H, W, K)
+    return band.permute(0, 3, 1, 2)

@@ -142,5 +142,16 @@ def primitive_disparity(prob: torch.Tensor) -> torch.Tensor:
     if not isinstance(prob, torch.Tensor) or prob.dim() != 4 or not prob.is_floating_point():
         got = tuple(prob.shape) if isinstance(prob, torch.Tensor) else type(prob).__name__
         raise SVSError(f"primitive_disparity: prob must be a float (B, D, H, W) tensor, got {got}")
+    if torch.onnx.is_in_onnx_export():
+        return primitive_disparity_export_form(prob)
     disps = torch.arange(prob.shape[1], dtype=prob.dtype, device=prob.device)
     return torch.einsum("bdhw,d->bhw", prob, disps).unsqueeze(1)
+
+
+def primitive_disparity_export_form(prob: torch.Tensor) -> torch.Tensor:
+    """The same expectation as a 1x1 convolution with weights 0..D-1, what
+    ``primitive_disparity`` exports to: ONNX Runtime's Einsum is ~10x slower than its Conv
+    here. (B, D, H, W) -> (B, 1, H, W)."""
+    num_disp = int(prob.shape[1])
+    disps = torch.arange(num_disp, dtype=prob.dtype, device=prob.device).view(1, num_disp, 1, 1)
+    return torch.nn.functional.conv2d(prob, disps)

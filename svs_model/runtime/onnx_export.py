@@ -37,7 +37,7 @@ from svs_model.runtime import EXPORT_MODES, INSTALL_HINT
 
 OPSET = 17
 # Bumped whenever the exported graph changes; part of every cache key.
-EXPORT_VERSION = 1
+EXPORT_VERSION = 2
 META_PREFIX = "svs."
 # Keys of metadata_props that must agree between a file and the pipeline that loads it.
 IDENTITY_KEYS = ("preset", "vsn_size", "smn_size", "num_disparities", "weights_sha256")
