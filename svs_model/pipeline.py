@@ -277,6 +277,11 @@ def load_pipeline(checkpoint_dir: str | None = None, preset: str | None = "tiny"
         dev = torch.device(device)
     except (RuntimeError, TypeError) as e:
         raise SVSError(f"device {device!r} is not valid ({e})") from None
+    try:  # a device torch knows but this machine lacks (cuda without CUDA) asserts later
+        torch.empty(0, device=dev)
+    except (RuntimeError, AssertionError) as e:
+        first = (str(e).strip().splitlines() or [type(e).__name__])[0]
+        raise SVSError(f"--device {device}: not available on this machine ({first})") from None
     infos: dict = {}
     if checkpoint_dir is None and vsn_from is None and smn_from is None:
         if (preset in (None, "tiny")) and (SHIPPED_DIR / DEFAULT_CHECKPOINT / "config.json").is_file():

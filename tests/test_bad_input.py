@@ -161,6 +161,12 @@ CASES = [
      True),
     ("15 precision", ["predict", "{d}/ok.png", "--out", "o", "--precision", "fp8"],
      "--precision must be one of fp32, bf16", True),
+    ("15 predict device", ["predict", "{d}/ok.png", "--out", "o", "--device", "bogus"],
+     "--device: unknown device 'bogus'", True),
+    ("15 eval device", ["eval", "--device", "gpu"], "--device: unknown device 'gpu'", True),
+    ("15 train device", ["train", "vsn", "--out", "o", "--device", "tpu"], "unknown --device 'tpu'", True),
+    ("15 eval method", ["eval", "--method", "bogus"], "--method: unknown value 'bogus'", True),
+    ("15 synth size", ["synth", "--out", "s", "--size", "1x1"], "synth width", True),
 ]
 
 
@@ -211,9 +217,7 @@ def test_non_loopback_host_warns(inputs, tmp_path):
     assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr[-2000:]
     assert lines[0].startswith("warning: --host 0.0.0.0 makes the viewer reachable from the network"), lines
     assert "no authentication" in lines[0] and lines[-1].startswith("error: checkpoint 'nope' not found")
-    assert sum(ln.startswith("warning:") for ln in lines) == 1
-    r = run_svs(["view", str(inputs / "ok.png"), "--host", "127.0.0.1", "--checkpoint", "nope"], tmp_path)
-    assert r.returncode == 2 and "warning" not in r.stderr, r.stderr
+    assert sum(ln.startswith("warning:") for ln in lines) == 1  # loopback hosts: test_check_host
 
 
 @pytest.mark.parametrize("host, warns", [("127.0.0.1", False), ("localhost", False), ("::1", False),
@@ -326,3 +330,13 @@ def test_synth_interrupted_mid_scene_leaves_no_half_scene(tmp_path, monkeypatch)
     from svs_model.data.kitti_stereo import KittiStereoDataset
 
     assert len(KittiStereoDataset(out)) == 3
+
+
+def test_device_this_machine_lacks_is_one_line(inputs, tmp_path):
+    """--device cuda without CUDA: torch asserts deep inside; one line instead."""
+    import torch
+
+    if torch.cuda.is_available():
+        pytest.skip("this machine has CUDA")
+    r = run_svs(["predict", str(inputs / "ok.png"), "--out", "o", "--device", "cuda"], tmp_path)
+    assert_one_error_line(r, "--device cuda: not available on this machine")

@@ -55,6 +55,7 @@ def eval_model(
     caps = options.check_caps(cap)
     size_wh = options.parse_size(size)
     options.check_test_seed(seed)
+    options.check_device(device)
     if batch_size < 1:
         from svs_model.errors import SVSError
 

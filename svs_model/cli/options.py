@@ -142,3 +142,18 @@ def check_host(host: str, option: str = "--host") -> str:
 
 
 PRECISION_NAMES = ("fp32", "bf16")  # svs_model.pipeline.PRECISIONS, without importing torch
+
+
+# torch.device's types (torch 2.x), so a mistyped --device is one line before torch loads;
+# whether this machine has the device is checked when the model is placed on it.
+TORCH_DEVICE_TYPES = ("cpu", "cuda", "mps", "xpu", "meta", "hip", "ipu", "mkldnn", "opengl", "opencl",
+                      "ideep", "ve", "fpga", "maia", "xla", "lazy", "vulkan", "hpu", "mtia",
+                      "privateuseone")
+
+
+def check_device(device: str, option: str = "--device") -> str:
+    """``cpu``, ``cuda``, ``cuda:1``, ...: the syntax and type only."""
+    m = re.fullmatch(r"([a-z_]+)(:\d+)?", device or "")
+    if not m or m.group(1) not in TORCH_DEVICE_TYPES:
+        raise SVSError(f"{option}: unknown device {device!r}; e.g. cpu, cuda or cuda:0")
+    return device

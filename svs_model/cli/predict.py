@@ -89,6 +89,7 @@ def predict(
     if precision not in options.PRECISION_NAMES:
         raise SVSError(f"--precision must be one of {', '.join(options.PRECISION_NAMES)}, got {precision!r}")
     options.check_camera_options(fx, fy, cx, cy, baseline)
+    options.check_device(device)
     check_backend_options(backend, precision, device, onnx)
     # a folder stands for its images (name order)
     images = [q for p in images for q in (list_images(p) if p.is_dir() else [p])]

@@ -61,6 +61,8 @@ def train(
         raise SVSError(f"--num-scenes must be >= 1, got {num_scenes}")
     if workers is not None and workers < 0:
         raise SVSError(f"--workers must be >= 0, got {workers}")
+    if device not in ("auto", "cpu", "cuda"):  # the loop's resolve_device, before torch
+        raise SVSError(f"unknown --device {device!r}; choose auto, cpu or cuda")
     if ckpt_every is not None and ckpt_every < 1:
         raise SVSError(f"--ckpt-every must be >= 1, got {ckpt_every}")
     if ckpt_minutes is not None and not 0 <= ckpt_minutes < float("inf"):

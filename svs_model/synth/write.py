@@ -194,6 +194,9 @@ def _check(num, seed, size_wh, layout, mode) -> tuple[tuple[int, int], str]:
     size = tuple(size_wh) if size_wh is not None else DEFAULT_SIZE_WH[layout]
     if len(size) != 2:
         raise SVSError(f"synth size: expected (width, height), got {size_wh!r}")
+    for name, v in zip(("width", "height"), size, strict=True):  # render_scene's bounds, checked up front
+        if not isinstance(v, (int, np.integer)) or not 16 <= v <= 8192:
+            raise SVSError(f"synth {name}: expected an integer in [16, 8192], got {v!r}")
     return (int(size[0]), int(size[1])), mode
 
 
