@@ -272,7 +272,9 @@ def load_frame(source: FrameSource, camera_spec: CameraSpec) -> Frame:
     """Read one frame's images and GT; the right view is resized to the left's size."""
     import cv2
 
-    image = read_image_rgb(source.left)
+    from svs_model.pipeline import check_image
+
+    image = check_image(read_image_rgb(source.left), str(source.left))  # names the file
     h, w = image.shape[:2]
     camera = resolve_camera(camera_spec, w, h, source.calib)
     right = None

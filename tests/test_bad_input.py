@@ -340,3 +340,26 @@ def test_device_this_machine_lacks_is_one_line(inputs, tmp_path):
         pytest.skip("this machine has CUDA")
     r = run_svs(["predict", str(inputs / "ok.png"), "--out", "o", "--device", "cuda"], tmp_path)
     assert_one_error_line(r, "--device cuda: not available on this machine")
+
+
+def test_viewer_gt_of_another_size_warns_once(tmp_path, capsys):
+    """Case 12 in the viewers: GT resized to the image says so (one warning line)."""
+    from svs_model.camera import kitti_default_camera
+    from svs_viz.frames import read_gt
+
+    np.save(tmp_path / "gt.npy", np.full((20, 30), 10.0, np.float32))
+    disp, valid = read_gt(tmp_path / "gt.npy", kitti_default_camera(60, 40), 60, 40)
+    assert disp.shape == (40, 60) and valid.all()
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("warning: ") and "gt.npy: ground truth is 30x20, the image 60x40" \
+        in err[0]
+    read_gt(tmp_path / "gt.npy", kitti_default_camera(30, 20), 30, 20)
+    assert capsys.readouterr().err == ""
+
+
+def test_viewer_names_the_too_small_image(inputs):
+    """Case 13 in the viewers: 'tiny.png: image is 1x1', not 'image 0: ...'."""
+    from svs_viz.frames import CameraSpec, FrameSource, load_frame
+
+    with pytest.raises(SVSError, match=r"tiny\.png: image is 1x1"):
+        load_frame(FrameSource(inputs / "tiny.png"), CameraSpec())
