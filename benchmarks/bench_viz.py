@@ -99,9 +99,21 @@ def main() -> None:
         lambda: setattr(app.method, "value", SVS if app.method.value != SVS else GROUND_TRUTH), 6
     )[1:]
     server.stop()
+    edges = iter([0.5, 1.0, 2.0, 0.0] * 10)
+    edge = _ms(lambda: setattr(app.edge, "value", next(edges)), 16)[1:]
+    ents = iter([1.0, 2.0, 3.0, float(app.max_entropy.max)] * 10)
+    ent = _ms(lambda: setattr(app.max_entropy, "value", next(ents)), 16)[1:]
+    wipes = iter(np.linspace(0.1, 0.9, 40))
+    wipe_ms = _ms(lambda: setattr(app.compare_pos, "value", float(next(wipes))), 16)[1:]
+    px = iter(range(20, 600, 13))
+    pick = _ms(lambda: app.select_pixel(next(px), 100), 12)[1:]
     for name, t in (
         ("channel slider (P_d panel)", slider),
-        ("depth-cap slider (cloud)", cap),
+        ("depth-cap slider (cloud + depth panel)", cap),
+        ("flying-pixel slider (cloud)", edge),
+        ("entropy slider (cloud)", ent),
+        ("compare wipe slider", wipe_ms),
+        ("pixel pick (P(d), table, marker, cross-hairs)", pick),
         ("method dropdown (panels + cloud)", meth),
     ):
         med = statistics.median(t)
@@ -110,6 +122,43 @@ def main() -> None:
         f"cloud sent: {app.visible_points} points as float16 positions + uint8 colours "
         f"({app.visible_points * 9 / 1e6:.2f} MB)"
     )
+    bench_upload()
+
+
+def bench_upload() -> None:
+    """A KITTI-sized (1242x375) PNG uploaded to the page with the shipped tiny model: decode,
+    predict, panels, cloud (target < 2 s on 2 cores)."""
+    import socket
+
+    import cv2
+
+    from svs_viz.viser_app import Explorer, start_server
+
+    try:
+        import torch
+
+        torch.set_num_threads(2)
+        from svs_model import load_pipeline
+
+        pipe, what = load_pipeline(), "shipped tiny pipeline, 2 threads"
+    except Exception as e:  # noqa: BLE001 - a benchmark falls back to the fake
+        pipe, what = FakePipeline((320, 96), 33), f"fake pipeline ({type(e).__name__})"
+    img = textured_image(375, 1242)
+    frame = Frame("first", img, kitti_default_camera(1242, 375))
+    first = compute_methods(pipe, frame)
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    server = start_server("127.0.0.1", port)
+    app = Explorer(server, lambda _: first, 1, pipeline=pipe)
+    pngs = [cv2.imencode(".png", textured_image(375, 1242, seed=k)[:, :, ::-1])[1].tobytes()
+            for k in range(6)]
+    it = iter(pngs)
+    times = _ms(lambda: app.add_upload("kitti.png", next(it)), 6)[1:]
+    server.stop()
+    med = statistics.median(times)
+    print(f"viser upload of a 1242x375 PNG ({what}): median {med:.0f} ms -> "
+          f"{med / 2000:.2f} x the 2 s target")
 
 
 if __name__ == "__main__":
