@@ -1,6 +1,7 @@
 """Benchmark the networks against OpenCV's block matchers, in one process.
 
     python benchmarks/bench_models.py [--repeats 10] [--threads 2] [--skip-paper]
+                                      [--backends onnxruntime,openvino]
 
 For each preset (tiny, paper): the VSN at its size, the SMN at 2x that size, and the whole
 pipeline (``SVSPipeline.predict``: resizing, both networks, the protocol's post-processing)
@@ -11,7 +12,10 @@ a pair of the tiny SMN's size (640x192), and as `svs eval` runs them on the 1242
 Calls are interleaved round by round so that a busy machine slows every row alike; times
 are medians (min beside). Prints a markdown table with parameters, GFLOP (torch's
 FlopCounterMode: convolutions and matrix products), peak allocator memory and the ratio to
-SGBM.
+SGBM. The ``--backends`` rows run the same pipeline (same weights, same pre- and
+post-processing) with the networks as one exported ONNX graph in ONNX Runtime / OpenVINO
+(float32; exported into the cache on first use, ``svs_model.runtime``); the lines after the
+table compare the fastest row of each kind with the issue-14 targets.
 
 On a shared machine set ``OMP_WAIT_POLICY=PASSIVE``: with busy-waiting OpenMP threads that
 get preempted, multi-threaded torch runs several times slower than single-threaded.
@@ -36,6 +40,7 @@ from svs_model.camera import KITTI_SIZE_WH  # noqa: E402
 from svs_model.config import get_preset  # noqa: E402
 from svs_model.networks import SVSNet  # noqa: E402
 from svs_model.pipeline import PRECISIONS, SVSPipeline  # noqa: E402
+from svs_model.runtime.backends import installed_runtimes  # noqa: E402
 
 FRAME_WH = (1242, 375)
 
@@ -79,7 +84,7 @@ def interleaved(
     return {k: (float(np.median(v)), float(np.min(v))) for k, v in samples.items()}
 
 
-def model_rows(preset: str) -> tuple[dict, dict]:
+def model_rows(preset: str, backends: tuple[str, ...] = ()) -> tuple[dict, dict]:
     """(callables, info) for one preset: VSN / SMN / pipeline in fp32 and in bf16 (weights
     cast by ``cast_network``, as ``load_pipeline(precision="bf16")`` does), and, for the
     tiny preset, both networks on a 64x32 VSN input, where the arithmetic is negligible
@@ -129,6 +134,12 @@ def model_rows(preset: str) -> tuple[dict, dict]:
                 "gflop": gflop(fn) if measured else None,
                 "peak": mib(peak_memory_bytes(fn)) if measured else None,
             }
+    for backend in backends:
+        pipe = SVSPipeline(model=base, config=cfg, info={}, device=torch.device("cpu"), backend=backend)
+        for size, frm in ((f"{sw}x{sh}", same_size_frame), (f"{FRAME_WH[0]}x{FRAME_WH[1]}", frame)):
+            key = f"{preset} pipeline ({size} in) {backend} fp32"
+            fns[key] = lambda p=pipe, f=frm: p.predict(f)
+            info[key] = {"params": n_params(base)}
     return fns, info
 
 
@@ -167,17 +178,22 @@ def main() -> None:
     parser.add_argument(
         "--skip-paper", action="store_true", help="skip the (slow, ~330M-parameter) paper preset"
     )
+    parser.add_argument(
+        "--backends", default=",".join(installed_runtimes()),
+        help="ONNX backends to time beside torch, comma-separated (default: those installed; '' = none)",
+    )
     args = parser.parse_args()
+    backends = tuple(b for b in args.backends.split(",") if b)
     import cv2
 
     torch.set_num_threads(args.threads)
     cv2.setNumThreads(args.threads)
     sw, sh = get_preset("tiny").smn_size_wh
     cv_fns = {**opencv_rows(sw, sh), **full_frame_rows(*KITTI_SIZE_WH)}
-    tiny_fns, info = model_rows("tiny")
+    tiny_fns, info = model_rows("tiny", backends)
     times = interleaved({**cv_fns, **tiny_fns}, args.repeats)
     if not args.skip_paper:
-        paper_fns, paper_info = model_rows("paper")
+        paper_fns, paper_info = model_rows("paper", backends)
         info.update(paper_info)
         # the paper rows take seconds each: fewer rounds, SGBM re-timed alongside
         paper_times = interleaved({**cv_fns, **paper_fns}, args.paper_repeats)
@@ -200,6 +216,30 @@ def main() -> None:
         print(
             f"| {name} | {params} | {flops} | {med:.1f} | {lo:.1f} | {peak} | {med / sgbm:.2f} | {med / sgbm3:.2f} |"
         )
+    print_targets(times, sw, sh)
+
+
+def print_targets(times: dict[str, tuple[float, float]], sw: int, sh: int) -> None:
+    """The issue-14 targets against the fastest pipeline row (any backend / precision)."""
+
+    def fastest(prefix: str) -> tuple[str, float] | None:
+        rows = [(k, v[0]) for k, v in times.items() if k.startswith(prefix)]
+        return min(rows, key=lambda r: r[1]) if rows else None
+
+    frame = f"{FRAME_WH[0]}x{FRAME_WH[1]}"
+    sgbm, eval_sgbm = times[f"OpenCV StereoSGBM {sw}x{sh}"][0], times[f"svs eval's SGBM on the {frame} frame"][0]
+    print("\ntargets (issue 14; the fastest row of each kind):")
+    checks = [
+        (fastest(f"tiny pipeline ({sw}x{sh} in)"), sgbm, 0.5, f"x SGBM {sw}x{sh}"),
+        (fastest(f"tiny pipeline ({frame} in)"), eval_sgbm, 0.15, f"x svs eval's SGBM on {frame}"),
+        (fastest(f"paper pipeline ({frame} in)"), 1000.0, 0.25, "s"),
+    ]
+    for row, unit_ms, target, what in checks:
+        if row is None:
+            continue
+        name, ms = row
+        value = ms / unit_ms
+        print(f"- {name}: {value:.2f} {what} (target <= {target}): {'met' if value <= target else 'NOT met'}")
 
 
 if __name__ == "__main__":
