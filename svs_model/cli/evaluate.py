@@ -75,7 +75,8 @@ def eval_depth(
     median_scaling: Annotated[bool, typer.Option("--median-scaling", help="scale each prediction by median(gt)/median(pred) (off: SVS is metric)")] = False,
     json_out: Annotated[Path | None, typer.Option("--json", help="also write the metrics here")] = None,
 ) -> None:
-    """KITTI depth metrics (per image, then the mean), SPEC section 5."""
+    """KITTI depth metrics (per image, then the mean; Eigen / Garg protocol, see
+    svs_model/eval/depth_protocol.py)."""
     from svs_model.eval.depth_protocol import (
         CAPS,
         CROPS,
@@ -124,7 +125,8 @@ def eval_stereo(
     gt: Annotated[Path, typer.Option("--gt", help="KITTI 2015/2012 training folder (disp_occ_0/, obj_map/ or disp_occ/; or <id>/disp_occ_0.png)")],
     json_out: Annotated[Path | None, typer.Option("--json", help="also write the metrics here")] = None,
 ) -> None:
-    """KITTI stereo D1 (percent, pixel-weighted over the set) and EPE, SPEC section 5."""
+    """KITTI stereo D1 (percent, pixel-weighted over the set) and EPE, as the KITTI devkit
+    (svs_model/eval/stereo_protocol.py)."""
     from svs_model.eval.stereo_protocol import (
         evaluate_stereo_frames,
         load_kitti_gt_folder,
