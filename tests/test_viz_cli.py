@@ -25,7 +25,7 @@ runner = CliRunner()
 @pytest.fixture
 def fake_pipeline(monkeypatch):
     pipe = FakePipeline((160, 48), 17)
-    monkeypatch.setattr("svs_viz.frames.open_pipeline", lambda checkpoint: pipe)
+    monkeypatch.setattr("svs_viz.frames.open_pipeline", lambda checkpoint, *args, **kwargs: pipe)
     return pipe
 
 
