@@ -363,3 +363,11 @@ def test_viewer_names_the_too_small_image(inputs):
 
     with pytest.raises(SVSError, match=r"tiny\.png: image is 1x1"):
         load_frame(FrameSource(inputs / "tiny.png"), CameraSpec())
+
+
+def test_torch_free_option_tables_match_the_library():
+    """The option checks run before torch loads, from copies of these names: keep them equal."""
+    from svs_model.cli.options import PRECISION_NAMES
+    from svs_model.pipeline import PRECISIONS
+
+    assert tuple(PRECISIONS) == PRECISION_NAMES
