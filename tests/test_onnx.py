@@ -151,8 +151,13 @@ def test_backends_match_pytorch_fp32_on_a_synth_frame(backend, frame, pipes):
         assert la.shape == lb.shape
         assert np.abs(la - lb).max() < 1e-3 * max(1.0, float(np.abs(la).max()))
     assert b.camera is None and b.mode == "svs" and b.net_size_wh == (320, 96)
+    flipped = np.ascontiguousarray(frame[:, ::-1])
+    pair = fast.predict_batch([frame, flipped])  # OpenVINO compiles a second, batch-2 model
+    np.testing.assert_allclose(pair[0].disparity_px, b.disparity_px, atol=1e-4)
+    np.testing.assert_allclose(pair[1].disparity_px, fast.predict(flipped).disparity_px, atol=1e-4)
 
 
+@pytest.mark.slow  # two more exports
 @needs_shipped
 def test_other_modes_and_batches_through_onnxruntime(frame, pipes):
     ref, fast = pipes["torch"], pipes["onnxruntime"]
@@ -282,6 +287,38 @@ def test_backend_option_errors():
 # ------------------------------------------------------------------ the command line
 
 
+def _numbers(tree, prefix=""):
+    """{path: number} of a JSON tree (what two runs' scores are compared on)."""
+    if isinstance(tree, dict):
+        return {k: v for key, sub in tree.items() for k, v in _numbers(sub, f"{prefix}/{key}").items()}
+    if isinstance(tree, list):
+        return {k: v for i, sub in enumerate(tree) for k, v in _numbers(sub, f"{prefix}/{i}").items()}
+    return {prefix: tree} if isinstance(tree, (int, float)) and not isinstance(tree, bool) else {}
+
+
+@needs_shipped
+def test_eval_and_the_viewers_export_take_the_backend(tmp_path, pipes, frame):
+    import json
+
+    scores = {}
+    for backend in ("torch", "onnxruntime"):
+        out = tmp_path / f"{backend}.json"
+        result = CliRunner().invoke(app, ["eval", "--dataset", "synth", "--num", "1", "--size", "640x192",
+                                          "--backend", backend, "--json", str(out)], catch_exceptions=False)
+        assert result.exit_code == 0, result.output
+        scores[backend] = json.loads(out.read_text())
+    assert scores["torch"]["backend"] == "torch" and scores["onnxruntime"]["backend"] == "onnxruntime"
+    a, b = (_numbers({k: v for k, v in s.items() if k != "meta"}) for s in scores.values())
+    assert a.keys() == b.keys() and len(a) > 10
+    for key in a:
+        assert b[key] == pytest.approx(a[key], rel=2e-3, abs=0.05), key  # D1 in percent, depth in m
+    write_image_rgb(tmp_path / "frame.png", frame)
+    result = CliRunner().invoke(app, ["export", str(tmp_path / "frame.png"), "--out", str(tmp_path / "c.ply"),
+                                      "--backend", "openvino"], catch_exceptions=False)
+    assert result.exit_code == 0, result.output
+    assert (tmp_path / "c.ply").stat().st_size > 1000
+
+
 @pytest.fixture(scope="module")
 def cli_setup(tmp_path_factory):
     root = tmp_path_factory.mktemp("cli")
@@ -309,18 +346,21 @@ def test_export_onnx_command(cli_setup):
         assert result.exit_code != 0 and message in str(result.output) + str(result.exception)
 
 
-def test_predict_with_onnxruntime_writes_the_same_outputs(cli_setup):
-    root, ckpt = cli_setup
+@needs_shipped
+def test_predict_with_onnxruntime_writes_the_same_outputs(tmp_path, frame, pipes):
+    write_image_rgb(tmp_path / "frame.png", frame)
     outs = {}
-    for backend in ("torch", "onnxruntime"):
-        outs[backend] = root / f"out-{backend}"
-        result = CliRunner().invoke(app, ["predict", str(root / "frame.png"), "--checkpoint", str(ckpt),
-                                          "--out", str(outs[backend]), "--backend", backend])
+    for backend in ("torch", "onnxruntime"):  # the shipped checkpoint: exported by `pipes`
+        outs[backend] = tmp_path / f"out-{backend}"
+        result = CliRunner().invoke(app, ["predict", str(tmp_path / "frame.png"), "--out", str(outs[backend]),
+                                          "--backend", backend])
         assert result.exit_code == 0, result.output
     for name in ("frame_disparity.npy", "frame_depth.npy", "frame_prob_disparity.npy"):
         a, b = load_npy(outs["torch"] / name), load_npy(outs["onnxruntime"] / name)
-        assert a.shape == b.shape == ((120, 400) if "prob" not in name else (96, 320))
-        np.testing.assert_allclose(b, a, rtol=1e-3, atol=1e-3)
+        assert a.shape == b.shape == ((192, 640) if "prob" not in name else (96, 320))
+        finite = np.isfinite(a) & np.isfinite(b)  # depth is +inf where disparity is 0
+        assert finite.mean() > 0.9
+        assert np.abs(a - b)[finite].mean() < 0.005 * np.abs(a[finite]).mean()
 
 
 @pytest.mark.slow

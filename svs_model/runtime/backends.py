@@ -87,6 +87,9 @@ class OnnxSession:
         if threads:
             options.intra_op_num_threads = threads
             options.inter_op_num_threads = 1
+        # idle workers sleep instead of spinning: on a shared 2-core machine spinning threads
+        # that get preempted made the tiny graph 1.5-2x slower (the same as OMP_WAIT_POLICY)
+        options.add_session_config_entry("session.intra_op.allow_spinning", "0")
         self._session = ort.InferenceSession(str(self.path), options, providers=["CPUExecutionProvider"])
         custom = self._session.get_modelmeta().custom_metadata_map
         self.metadata = {k[4:]: v for k, v in custom.items() if k.startswith("svs.")}
