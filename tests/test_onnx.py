@@ -262,6 +262,8 @@ def test_export_refuses_sizes_the_networks_cannot_take(tmp_path):
 
 
 def test_a_missing_runtime_is_one_clear_error(monkeypatch):
+    import onnxruntime
+
     monkeypatch.setitem(sys.modules, "onnxruntime", None)  # import now raises ImportError
     with pytest.raises(SVSError, match=r"--backend onnxruntime needs the onnxruntime package.*svs\[onnx\]"):
         load_pipeline(backend="onnxruntime")
@@ -271,6 +273,19 @@ def test_a_missing_runtime_is_one_clear_error(monkeypatch):
     monkeypatch.setitem(sys.modules, "onnx", None)
     with pytest.raises(SVSError, match=r"ONNX export needs the onnx package.*svs\[onnx\]"):
         export_onnx(SVSNet(get_preset("tiny")), Path("unused.onnx"))
+    monkeypatch.setitem(sys.modules, "onnxruntime", onnxruntime)
+    with pytest.raises(SVSError, match=r"--backend onnxruntime needs the onnx package"):
+        load_pipeline(backend="onnxruntime")  # the cache is filled by exporting
+
+
+@needs_shipped
+def test_an_unwritable_cache_is_one_clear_error(tmp_path, monkeypatch):
+    blocker = tmp_path / "file"
+    blocker.write_text("")
+    monkeypatch.setenv("SVS_CACHE_DIR", str(blocker))  # a file where the folder should be
+    pipe = load_pipeline(backend="onnxruntime")
+    with pytest.raises(SVSError, match="set SVS_CACHE_DIR to a writable folder"):
+        pipe.predict(np.zeros((64, 64, 3), np.uint8))
 
 
 def test_backend_option_errors():

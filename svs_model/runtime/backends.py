@@ -211,6 +211,10 @@ class OnnxRunner:
             session = OnnxSession(onnx_path, backend, precision=precision)
             check_identity(session, self.expected, label)
             self.user_file = session
+        else:  # the cache is filled by exporting, which needs onnx: say so now, not mid-run
+            from svs_model.runtime.onnx_export import require_module
+
+            require_module("onnx", f"--backend {backend}")
 
     def session(self, mode: str) -> OnnxSession:
         """The graph that serves ``mode``."""
@@ -235,8 +239,13 @@ class OnnxRunner:
                 return session
             except SVSError as e:  # a damaged cache entry is rebuilt, not fatal
                 print(f"warning: re-exporting the cached graph ({e})", file=sys.stderr)
-        export_onnx(self.model, path, mode=mode, checkpoint=self.label,
-                    digest=self.expected["weights_sha256"])
+        try:
+            export_onnx(self.model, path, mode=mode, checkpoint=self.label,
+                        digest=self.expected["weights_sha256"])
+        except SVSError as e:
+            if "writable" in str(e) or "cannot create" in str(e):
+                raise SVSError(f"{e} (the ONNX cache; set SVS_CACHE_DIR to a writable folder)") from None
+            raise
         session = OnnxSession(path, self.backend, precision=self.precision)
         check_identity(session, self.expected, self.label)
         return session
