@@ -84,7 +84,8 @@ def interleaved(
     return {k: (float(np.median(v)), float(np.min(v))) for k, v in samples.items()}
 
 
-def model_rows(preset: str, backends: tuple[str, ...] = ()) -> tuple[dict, dict]:
+def model_rows(preset: str, backends: tuple[str, ...] = (),
+               precisions: tuple[str, ...] = tuple(PRECISIONS)) -> tuple[dict, dict]:
     """(callables, info) for one preset: VSN / SMN / pipeline in fp32 and in bf16 (weights
     cast by ``cast_network``, as ``load_pipeline(precision="bf16")`` does), and, for the
     tiny preset, both networks on a 64x32 VSN input, where the arithmetic is negligible
@@ -102,7 +103,7 @@ def model_rows(preset: str, backends: tuple[str, ...] = ()) -> tuple[dict, dict]
     frame = textured_pair(*FRAME_WH)[0]
     same_size_frame = textured_pair(sw, sh)[0]
     fns, info = {}, {}
-    for precision in PRECISIONS:
+    for precision in precisions:
         pipe = SVSPipeline(model=base, config=cfg, info={}, device=torch.device("cpu"),
                            precision=precision)
         model = pipe.model  # cast copy for bf16
@@ -182,18 +183,23 @@ def main() -> None:
         "--backends", default=",".join(installed_runtimes()),
         help="ONNX backends to time beside torch, comma-separated (default: those installed; '' = none)",
     )
+    parser.add_argument(
+        "--precisions", default=",".join(PRECISIONS),
+        help="torch precisions to time, comma-separated (bf16 is slow on CPUs without AMX / AVX512-BF16)",
+    )
     args = parser.parse_args()
     backends = tuple(b for b in args.backends.split(",") if b)
+    precisions = tuple(p for p in args.precisions.split(",") if p)
     import cv2
 
     torch.set_num_threads(args.threads)
     cv2.setNumThreads(args.threads)
     sw, sh = get_preset("tiny").smn_size_wh
     cv_fns = {**opencv_rows(sw, sh), **full_frame_rows(*KITTI_SIZE_WH)}
-    tiny_fns, info = model_rows("tiny", backends)
+    tiny_fns, info = model_rows("tiny", backends, precisions)
     times = interleaved({**cv_fns, **tiny_fns}, args.repeats)
     if not args.skip_paper:
-        paper_fns, paper_info = model_rows("paper", backends)
+        paper_fns, paper_info = model_rows("paper", backends, precisions)
         info.update(paper_info)
         # the paper rows take seconds each: fewer rounds, SGBM re-timed alongside
         paper_times = interleaved({**cv_fns, **paper_fns}, args.paper_repeats)
