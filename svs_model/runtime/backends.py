@@ -240,6 +240,8 @@ class OnnxRunner:
                 return session
             except SVSError as e:  # a damaged cache entry is rebuilt, not fatal
                 print(f"warning: re-exporting the cached graph ({e})", file=sys.stderr)
+        # seconds for tiny, minutes for paper: say why the first frame waits
+        print(f"exporting the networks ({mode}) to ONNX once, into {path.parent}", file=sys.stderr)
         try:
             export_onnx(self.model, path, mode=mode, checkpoint=self.label,
                         digest=self.expected["weights_sha256"])
