@@ -234,14 +234,16 @@ def test_mismatched_and_corrupt_files_are_refused(exported, bigger, tmp_path, ba
 
 @needs_shipped
 def test_cache_is_reused_and_a_damaged_entry_rebuilt(frame, capsys, pipes):
+    pipes["onnxruntime"].predict(frame)  # sessions open (and export) on first use
     digest = pipes["onnxruntime"].runner.expected["weights_sha256"][:20]
-    (path,) = backends.cache_dir().glob(f"tiny-svs-320x96-{digest}-*.onnx")  # exported by `pipes`
+    (path,) = backends.cache_dir().glob(f"tiny-svs-320x96-{digest}-*.onnx")
     stamp = path.stat().st_mtime_ns
     load_pipeline(backend="onnxruntime").predict(frame)
     assert path.stat().st_mtime_ns == stamp  # not exported again
     path.write_bytes(b"not a protobuf")
     pred = load_pipeline(backend="onnxruntime").predict(frame)
-    assert "re-exporting the cached graph" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert "re-exporting the cached graph" in err and "exporting the networks (svs) to ONNX once" in err
     assert path.stat().st_size > 100_000 and pred.disparity_px.mean() > 2.0
     assert not [p for p in path.parent.iterdir() if p.name.startswith(".")]  # no temp file left
 
