@@ -185,7 +185,9 @@ def test_eval_synth_render_cli(ckpts, tmp_path):
         assert "0-80 m" in res.stdout and "D1-bg" in res.stdout
         reports[precision] = json.loads(out.read_text())
     assert reports["bf16"]["precision"] == "bf16"
-    a, b = reports["fp32"]["cap80"]["abs_rel"], reports["bf16"]["cap80"]["abs_rel"]
+    # compared on disparity: this untrained SMN predicts disparity <= 0 on most pixels,
+    # which both precisions score as the same capped depth (80 m)
+    a, b = reports["fp32"]["epe"], reports["bf16"]["epe"]
     assert a != b and abs(a - b) < 0.01 * a
 
 

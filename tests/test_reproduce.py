@@ -145,6 +145,16 @@ def test_reproduce_with_real_frames(ckpts, real_data, tmp_path):
         assert _finite_in(k15[key]["d1_all"], 0.0, 100.0)
     assert k15["sgbm"]["d1_all"] < 30.0
     assert "Real frames" in (out / "reproduce.md").read_text()
+    # the per-checkpoint table: every shipped checkpoint, the methods its parts allow
+    table = rep["real_table"]
+    assert set(table["checkpoints"]) >= {"tiny-e2e", "tiny-smn", "tiny-vsn"}
+    for name in ("kitti2015", "kitti2012", "kitti_velodyne", "middlebury2014Q"):
+        assert _finite_in(table[name]["sgbm"]["d1_all"], 0.0, 100.0)
+        assert set(table[name]["tiny-e2e"]) == {"stereo_gt_right", "svs", "prob_disp"}
+        assert set(table[name]["tiny-smn"]) == {"stereo_gt_right"}
+        assert set(table[name]["tiny-vsn"]) == {"prob_disp"}
+    assert _finite_in(table["kitti_velodyne"]["tiny-e2e"]["svs"]["cap80"]["abs_rel"], 0.0, 10.0)
+    assert "every shipped checkpoint" in (out / "reproduce.md").read_text()
 
 
 # ------------------------------------------------------------------ bad input

@@ -317,7 +317,7 @@ def test_written_layouts_load_through_the_readers(written):
     sceneflow = pytest.importorskip("svs_model.data.sceneflow", reason="reader not written yet")
 
     root, _ = written["kitti-raw"]
-    raw = kitti_raw.KittiRawDataset(root, root / SPLIT_FILE)
+    raw = kitti_raw.KittiRawDataset(root, root / SPLIT_FILE, gt_depth="cam-z")  # camera z: the rendered depth
     assert len(raw) == 2
     scene = render_scene(scene_seed(3, 0), W, H, "driving")
     sample = raw[0]

@@ -243,7 +243,9 @@ def test_paper_recipe_holds_the_papers_numbers():
     assert (smn.name, smn.lr, smn.betas) == ("adam", 1e-4, (0.9, 0.999))
     assert (e2e.name, e2e.lr, e2e.momentum, e2e.weight_decay) == ("sgd", 5e-5, 0.9, 5e-4)
     assert paper.stage("e2e").vsn_loss_weight == 0.01
-    assert [s.name for s in RECIPES["tiny"].stages] == ["tiny-vsn", "tiny-smn-flying", "tiny-smn", "tiny-e2e"]
+    assert [s.name for s in RECIPES["tiny"].stages] == ["tiny-vsn", "tiny-smn-flying", "tiny-smn", "tiny-e2e",
+                                                        "tiny-real-smn", "tiny-real-vsn", "tiny-real-e2e"]
+    assert {s.data for s in RECIPES["tiny"].stages[4:]} == {"real-pairs"}
 
 
 def test_override_keeps_schedule_in_absolute_steps_and_validates():

@@ -274,6 +274,68 @@ def score_real(real_root: Path, pipelines: dict, batch_size: int, crop: str = "g
     return out
 
 
+# Every real frame set with GT, for the per-checkpoint table: (name, folder, reader, depth?)
+REAL_TABLE_SETS = (("kitti2015", "kitti2015", "kitti", False), ("kitti2012", "kitti2012", "kitti", False),
+                   ("kitti_velodyne", "kitti_stereo_velodyne", "kitti", True),
+                   ("middlebury2014Q", "middlebury2014Q", "middlebury", False))
+REAL_TABLE_METHODS = ("stereo_gt_right", "svs", "prob_disp")
+
+
+def real_checkpoint_table(real_root: Path, checkpoints: Sequence[str], crop: str = "garg",
+                          batch_size: int = 4, progress: bool = True) -> dict:
+    """Every checkpoint on every real frame set with GT: the network methods its parts allow
+    (``stereo_gt_right`` needs an SMN, ``prob_disp`` a VSN, ``svs`` both) beside OpenCV BM
+    and SGBM. D1 / EPE everywhere; the seven depth metrics (both caps) on the KITTI frame
+    with its Velodyne scan. Returns {set: {"n_frames", "bm", "sgbm", checkpoint: {method: scores}}}."""
+    from svs_model.data.kitti_stereo import KittiStereoDataset
+    from svs_model.data.middlebury import MiddleburyDataset
+
+    out: dict = {"root": str(real_root), "checkpoints": list(checkpoints)}
+    pipelines: dict = {}
+    for name, sub, reader, depth in REAL_TABLE_SETS:
+        folder = Path(real_root) / sub
+        if not folder.is_dir():
+            continue
+        dataset = KittiStereoDataset(folder) if reader == "kitti" else MiddleburyDataset(folder)
+        entry: dict = {"n_frames": len(dataset)}
+        bar = f"real table {name}" if progress else None
+        for method in ev.OPENCV_METHODS:
+            entry[method] = ev.evaluate(dataset, method, caps=(80, 50), crop=crop, depth=depth,
+                                        batch_size=batch_size, progress=bar)
+        for ckpt in checkpoints:
+            _, parts = ev.checkpoint_parts(ckpt)
+            entry[ckpt] = {}
+            for method in REAL_TABLE_METHODS:
+                if not set(ev.METHOD_PARTS[method]) <= set(parts):
+                    continue
+                key = (ckpt, method)
+                if key not in pipelines:
+                    pipelines[key] = ev.load_method_pipeline(method, ckpt, preset=None)
+                entry[ckpt][method] = ev.evaluate(dataset, method, pipelines[key], caps=(80, 50), crop=crop,
+                                                  depth=depth, batch_size=batch_size, progress=bar)
+        out[name] = entry
+    return out
+
+
+def render_real_table(table: dict) -> str:
+    """The per-checkpoint real-frame table as markdown (D1 rows, then depth rows)."""
+    sets = [name for name, *_ in REAL_TABLE_SETS if name in table]
+    if not sets:
+        return "Real frames: none found (give --real-data DIR).\n"
+    header = ("Frames", "Checkpoint", "Method", "D1-all %", "EPE px", "AbsRel (80 m)", "RMSE (80 m)",
+              "d<1.25 (80 m)")
+    body = []
+    for name in sets:
+        entry = table[name]
+        rows = [("-", m, entry[m]) for m in ev.OPENCV_METHODS]
+        rows += [(c, m, s) for c in table["checkpoints"] for m, s in entry.get(c, {}).items()]
+        for ckpt, method, s in rows:
+            d80 = s.get("cap80") or {}
+            body.append([f"{name} ({entry['n_frames']})", ckpt, method, fmt(s.get("d1_all"), 2), fmt(s.get("epe"), 2),
+                         fmt(d80.get("abs_rel")), fmt(d80.get("rmse")), fmt(d80.get("a1"))])
+    return markdown_table(header, body) + "\n"
+
+
 # ---------------------------------------------------------------------------------------
 # Tables
 # ---------------------------------------------------------------------------------------
@@ -343,6 +405,9 @@ def render_markdown(report: dict) -> str:
         psnr = "; ".join(f"{n}: before {fmt(real[n]['psnr']['before'], 2)} dB, after "
                          f"{fmt(real[n]['psnr']['after'], 2)} dB" for n in sets)
         lines += ["", f"VSN PSNR on real frames: {psnr}."]
+        if report.get("real_table"):
+            lines += ["", "## Real frames: every shipped checkpoint", "",
+                      render_real_table(report["real_table"]).rstrip()]
     else:
         lines += ["", "Real frames: none found (give --real-data DIR)."]
     lines += ["", f"Timings: {meta['timings_s']['total']:.1f} s in all "
@@ -358,7 +423,7 @@ def reproduce(out_dir: Path, num: int = DEFAULT_NUM, seed: int = ev.TEST_SEED_BA
               size_wh: tuple[int, int] = ev.DEFAULT_SIZE_WH, checkpoints: Path | None = None,
               real_data: Path | None = None, use_real: bool = True, preset: str = "tiny", crop: str = "garg",
               batch_size: int = 4, figure_scenes: int = DEFAULT_FIGURE_SCENES, device: str = "cpu",
-              progress: bool = True) -> tuple[dict, str]:
+              progress: bool = True, real_checkpoints: Sequence[str] | None = None) -> tuple[dict, str]:
     """Render ``num`` test scenes, score every row, write OUT/reproduce.{md,json} and
     OUT/figures/*.png (only once everything is computed). Returns (report, markdown)."""
     from svs_model.io_utils import write_image_rgb
@@ -392,6 +457,13 @@ def reproduce(out_dir: Path, num: int = DEFAULT_NUM, seed: int = ev.TEST_SEED_BA
     t0 = time.perf_counter()
     report["real"] = score_real(real_root, pipelines, batch_size, crop) if real_root is not None else {}
     timings["real"] = time.perf_counter() - t0
+    if real_root is not None:
+        from svs_model.checkpoint import shipped_names
+
+        t0 = time.perf_counter()
+        report["real_table"] = real_checkpoint_table(real_root, list(real_checkpoints or shipped_names()),
+                                                     crop, batch_size, progress)
+        timings["real_table"] = time.perf_counter() - t0
     timings["total"] = time.perf_counter() - t_start
     report["meta"] = {"seed": seed, "num": num, "size_wh": list(size_wh), "crop": crop, "preset": preset,
                       "checkpoints": names, "device": device, "batch_size": batch_size,
