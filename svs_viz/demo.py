@@ -52,8 +52,11 @@ def demo_frames(scenes=DEMO_SCENES, size_wh: tuple[int, int] = DEMO_SIZE_WH) -> 
 
 def run_demo(out_dir: Path, checkpoint: str | None = None, depth_cap_m: float = 80.0,
              scenes=DEMO_SCENES, size_wh: tuple[int, int] = DEMO_SIZE_WH, pipeline=None,
-             backend: str = "torch") -> DemoOutputs:
-    """Predict every demo scene and write ``out_dir``/{svs_demo.rrd, <scene>.ply, panels/*.png}."""
+             backend: str = "torch", precision: str = "fp32", device: str = "cpu") -> DemoOutputs:
+    """Predict every demo scene and write ``out_dir``/{svs_demo.rrd, <scene>.ply, panels/*.png}.
+
+    Without ``pipeline``, ``checkpoint`` / ``backend`` / ``precision`` / ``device`` open one
+    (``open_pipeline``)."""
     from tqdm import tqdm
 
     from svs_viz.export import make_cloud, voxel_downsample, write_cloud
@@ -64,7 +67,7 @@ def run_demo(out_dir: Path, checkpoint: str | None = None, depth_cap_m: float = 
     out_dir = Path(out_dir)
     if pipeline is None:
         progress("svs demo: loading the model ...")
-        pipeline = open_pipeline(checkpoint, backend)
+        pipeline = open_pipeline(checkpoint, backend, precision, device)
     progress(f"svs demo: rendering {len(scenes)} SVS-Synth scenes ...")
     frames = demo_frames(scenes, size_wh)
     results = [compute_methods(pipeline, f)

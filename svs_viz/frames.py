@@ -290,9 +290,12 @@ def load_frame(source: FrameSource, camera_spec: CameraSpec) -> Frame:
 
 # ---------------------------------------------------------------- running the methods
 
-def open_pipeline(checkpoint: str | None, backend: str = "torch"):
-    """``svs_model.load_pipeline`` with a hint on how to get the shipped checkpoint;
-    backend: torch | onnxruntime | openvino (``SVSPipeline``)."""
+def open_pipeline(checkpoint: str | None, backend: str = "torch", precision: str = "fp32",
+                  device: str = "cpu"):
+    """``svs_model.load_pipeline`` with a hint on how to get the shipped checkpoint.
+
+    checkpoint: a folder or shipped name (None: the shipped default); backend: torch |
+    onnxruntime | openvino; precision: fp32 | bf16; device: a torch device (``SVSPipeline``)."""
     from svs_model import load_pipeline
     from svs_model.pipeline import require_parts
 
@@ -301,8 +304,9 @@ def open_pipeline(checkpoint: str | None, backend: str = "torch"):
         require_parts("svs", checkpoint, option="the viewers run mode", hint="give an e2e checkpoint")
         # a user checkpoint brings its own preset; the default is the shipped tiny one
         if checkpoint:
-            return load_pipeline(checkpoint, preset=None, backend=backend)
-        return load_pipeline(backend=backend)
+            return load_pipeline(checkpoint, preset=None, backend=backend, precision=precision,
+                                 device=device)
+        return load_pipeline(backend=backend, precision=precision, device=device)
     except SVSError as e:
         raise SVSError(f"{e} (omit --checkpoint to use the shipped default, or see "
                        "svs_model/weights/README.md; `svs train` makes new ones)") from None

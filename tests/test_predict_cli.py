@@ -111,7 +111,7 @@ def test_calib_file_gives_the_camera(setup):
     (["--mode", "stereo_gt_right"], "needs one --right per image"),
     (["--fx", "500"], "must be given together"),
     (["--mode", "mono"], "--mode must be one of"),
-    (["--precision", "fp16"], "--precision must be one of"),
+    (["--precision", "fp16"], "--precision: unknown value 'fp16'"),
 ])
 def test_bad_options_raise_one_line_errors(setup, extra, message):
     root, ckpt = setup

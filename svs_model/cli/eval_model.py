@@ -7,16 +7,28 @@ from typing import Annotated
 
 import typer
 
-from svs_model.config import DEFAULT_CHECKPOINT
-from svs_model.runtime import BACKEND_HELP
+from svs_model.cli.common_options import (
+    CHECKPOINT_HELP,
+    DEFAULT_BACKEND,
+    DEFAULT_CHECKPOINT,
+    DEFAULT_DEVICE,
+    DEFAULT_PRECISION,
+    BackendOpt,
+    DeviceOpt,
+    PrecisionOpt,
+)
+
+# --vsn-from / --smn-from may stand in for a checkpoint, so None is the default here
+EvalCheckpointOpt = Annotated[str | None, typer.Option(
+    "--checkpoint", help=f"{CHECKPOINT_HELP} Default for the network methods: {DEFAULT_CHECKPOINT} "
+                         "(none with --vsn-from / --smn-from).")]
 
 
 def eval_model(
     dataset: Annotated[str, typer.Option(help="synth | kitti-eigen | kitti2015 | sceneflow | middlebury")] = "synth",
     root: Annotated[Path | None, typer.Option(help="Dataset folder (synth: omit to render fresh test scenes, "
                                                      "or a folder written by `svs synth`).")] = None,
-    checkpoint: Annotated[str | None, typer.Option(help="Checkpoint folder or shipped name "
-                                                           "(default tiny-e2e).")] = None,
+    checkpoint: EvalCheckpointOpt = None,
     method: Annotated[str, typer.Option(help="svs | prob_disp | stereo_gt_right | bm | sgbm")] = "svs",
     cap: Annotated[int | None, typer.Option(help="Depth cap 80 or 50 m (default: both).")] = None,
     crop: Annotated[str, typer.Option(help="Depth crop: garg | eigen | none.")] = "garg",
@@ -31,9 +43,9 @@ def eval_model(
     smn_from: Annotated[str | None, typer.Option(help="Take the SMN weights from this checkpoint.")] = None,
     preset: Annotated[str, typer.Option(help="Preset the checkpoints must be for.")] = "tiny",
     batch_size: Annotated[int, typer.Option(help="Frames per network forward.")] = 4,
-    device: Annotated[str, typer.Option(help="torch device.")] = "cpu",
-    precision: Annotated[str, typer.Option(help="fp32 | bf16 (bfloat16 convolutions).")] = "fp32",
-    backend: Annotated[str, typer.Option(help=BACKEND_HELP)] = "torch",
+    device: DeviceOpt = DEFAULT_DEVICE,
+    precision: PrecisionOpt = DEFAULT_PRECISION,
+    backend: BackendOpt = DEFAULT_BACKEND,
     gt_depth: Annotated[str, typer.Option("--gt-depth", help="LiDAR ground-truth axis: velo-x (the authors' and "
                                           "monodepth2's, default) | cam-z (camera 2's z)")] = "velo-x",
 ) -> None:
@@ -43,19 +55,16 @@ def eval_model(
     from svs_model.cli import options
     from svs_model.eval import report
     from svs_model.eval import runner as ev
-    from svs_model.runtime import check_backend_options
 
     t0 = time.perf_counter()
     options.check_choice(dataset, ev.DATASETS, "--dataset")
     options.check_choice(method, ev.METHODS, "--method")
     options.check_choice(crop, ev.CROPS, "--crop")
-    options.check_choice(precision, ev.PRECISIONS, "--precision")
+    options.check_model_options(precision, device, backend)
     options.check_choice(gt_depth, ev.GT_DEPTH_AXES, "--gt-depth")
-    check_backend_options(backend, precision, device)
     caps = options.check_caps(cap)
     size_wh = options.parse_size(size)
     options.check_test_seed(seed)
-    options.check_device(device)
     if batch_size < 1:
         from svs_model.errors import SVSError
 

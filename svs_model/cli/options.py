@@ -107,13 +107,18 @@ def check_number(value: float | None, option: str, minimum: float | None = 0.0,
 
 
 def check_camera_options(fx: float | None, fy: float | None, cx: float | None, cy: float | None,
-                         baseline: float | None) -> None:
-    """--fx/--fy/--baseline finite and > 0, --cx/--cy finite (any sign: a crop may move them)."""
+                         baseline: float | None, calib: Path | None = None) -> None:
+    """--fx/--fy/--baseline finite and > 0, --cx/--cy finite (any sign: a crop may move them),
+    and --calib or intrinsics with both --fx and --baseline (the rule of camera_from_options)."""
     check_number(fx, "--fx")
     check_number(fy, "--fy")
     check_number(baseline, "--baseline")
     check_number(cx, "--cx", minimum=None)
     check_number(cy, "--cy", minimum=None)
+    if any(v is not None for v in (fx, fy, cx, cy, baseline)):
+        from svs_model.data.calib import check_camera_choice
+
+        check_camera_choice(calib, fx, fy, cx, cy, baseline)
 
 
 def is_loopback(host: str) -> bool:
@@ -157,3 +162,18 @@ def check_device(device: str, option: str = "--device") -> str:
     if not m or m.group(1) not in TORCH_DEVICE_TYPES:
         raise SVSError(f"{option}: unknown device {device!r}; e.g. cpu, cuda or cuda:0")
     return device
+
+
+def check_precision(precision: str, option: str = "--precision") -> str:
+    return check_choice(precision, PRECISION_NAMES, option)
+
+
+def check_model_options(precision: str, device: str, backend: str, onnx_path=None) -> None:
+    """--precision, --device, --backend (and --onnx) of every command that runs the model,
+    alone and together (bf16 only in torch / OpenVINO, the ONNX backends on the CPU), before
+    torch is imported."""
+    from svs_model.runtime import check_backend_options
+
+    check_precision(precision)
+    check_device(device)
+    check_backend_options(backend, precision, device, onnx_path)

@@ -7,9 +7,23 @@ from typing import Annotated
 
 import typer
 
-from svs_model.config import DEFAULT_CHECKPOINT
+from svs_model.cli.common_options import (
+    DEFAULT_BACKEND,
+    DEFAULT_CHECKPOINT,
+    DEFAULT_DEVICE,
+    DEFAULT_PRECISION,
+    BackendOpt,
+    BaselineOpt,
+    CalibOpt,
+    CheckpointOpt,
+    CxOpt,
+    CyOpt,
+    DeviceOpt,
+    FxOpt,
+    FyOpt,
+    PrecisionOpt,
+)
 from svs_model.errors import SVSError
-from svs_model.runtime import BACKEND_HELP
 
 MODE_HELP = "svs (synthesise the right view) | stereo_gt_right (match the real --right) | prob_disp (VSN only)"
 
@@ -56,20 +70,15 @@ def write_outputs(out_dir: Path, stem: str, pred) -> list[Path]:
 def predict(
     images: Annotated[list[Path], typer.Argument(help="Left images (any size; resized to the network's).")],
     out: Annotated[Path, typer.Option(help="Output folder.")],
-    checkpoint: Annotated[str, typer.Option(help="Checkpoint folder or shipped name.")] = DEFAULT_CHECKPOINT,
+    checkpoint: CheckpointOpt = DEFAULT_CHECKPOINT,
     right: Annotated[list[Path] | None, typer.Option(help="Real right view(s), one per image "
                                                           "(mode stereo_gt_right).")] = None,
     mode: Annotated[str, typer.Option(help=MODE_HELP)] = "svs",
-    calib: Annotated[Path | None, typer.Option(help="KITTI raw / object, Middlebury calib or camera.json.")] = None,
-    fx: Annotated[float | None, typer.Option(help="Focal length x (px, of the input image).")] = None,
-    fy: Annotated[float | None, typer.Option(help="Focal length y (px).")] = None,
-    cx: Annotated[float | None, typer.Option(help="Principal point x (px).")] = None,
-    cy: Annotated[float | None, typer.Option(help="Principal point y (px).")] = None,
-    baseline: Annotated[float | None, typer.Option(help="Stereo baseline (m).")] = None,
-    device: Annotated[str, typer.Option(help="torch device.")] = "cpu",
-    precision: Annotated[str, typer.Option(help="fp32 | bf16 (bfloat16 convolutions: 1.4-3x faster "
-                                                  "on CPUs with AMX).")] = "fp32",
-    backend: Annotated[str, typer.Option(help=BACKEND_HELP)] = "torch",
+    calib: CalibOpt = None, fx: FxOpt = None, fy: FyOpt = None, cx: CxOpt = None, cy: CyOpt = None,
+    baseline: BaselineOpt = None,
+    device: DeviceOpt = DEFAULT_DEVICE,
+    precision: PrecisionOpt = DEFAULT_PRECISION,
+    backend: BackendOpt = DEFAULT_BACKEND,
     onnx: Annotated[Path | None, typer.Option(help="With an ONNX --backend: run this file from `svs export-onnx` "
                                                    "(it must match --checkpoint) instead of the cache.")] = None,
 ) -> None:
@@ -81,16 +90,12 @@ def predict(
     from svs_model.cli import options
     from svs_model.io_utils import IMAGE_SUFFIXES, list_images, read_image_rgb
     from svs_model.prediction import MODES
-    from svs_model.runtime import check_backend_options
 
     # every option is checked before torch is imported or a model is loaded
     if mode not in MODES:
         raise SVSError(f"--mode must be one of {', '.join(MODES)}, got {mode!r}")
-    if precision not in options.PRECISION_NAMES:
-        raise SVSError(f"--precision must be one of {', '.join(options.PRECISION_NAMES)}, got {precision!r}")
-    options.check_camera_options(fx, fy, cx, cy, baseline)
-    options.check_device(device)
-    check_backend_options(backend, precision, device, onnx)
+    options.check_model_options(precision, device, backend, onnx)
+    options.check_camera_options(fx, fy, cx, cy, baseline, calib)
     # a folder stands for its images (name order)
     images = [q for p in images for q in (list_images(p) if p.is_dir() else [p])]
     for p in images:

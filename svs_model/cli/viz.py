@@ -9,36 +9,42 @@ from typing import Annotated
 
 import typer
 
+from svs_model.cli.common_options import (
+    DEFAULT_BACKEND,
+    DEFAULT_CHECKPOINT,
+    DEFAULT_DEVICE,
+    DEFAULT_PRECISION,
+    BackendOpt,
+    BaselineOpt,
+    CalibOpt,
+    CheckpointOpt,
+    CxOpt,
+    CyOpt,
+    DeviceOpt,
+    FxOpt,
+    FyOpt,
+    PrecisionOpt,
+)
 from svs_model.errors import SVSError
-from svs_model.runtime import BACKEND_HELP
 
 Inputs = Annotated[Path, typer.Argument(help="An image, a folder of images, or a KITTI raw drive folder.")]
 Right = Annotated[Path | None, typer.Option(help="Real right view: an image, or a folder matched by file name.")]
 Gt = Annotated[Path | None, typer.Option(help="Ground truth: KITTI 16-bit disparity PNG, PFM disparity, or "
                                              ".npy depth in metres (a folder for a folder input).")]
-Checkpoint = Annotated[str | None, typer.Option(help="Checkpoint folder or shipped name (default: the shipped one).")]
 DepthCap = Annotated[float, typer.Option(help="Farthest depth (m) in the cloud and the depth colours.")]
-Calib = Annotated[Path | None, typer.Option(help="KITTI raw calib_cam_to_cam.txt, KITTI object calib.txt, "
-                                                 "or Middlebury calib.txt.")]
-Fx = Annotated[float | None, typer.Option(help="Focal length in px (with --baseline).")]
-Fy = Annotated[float | None, typer.Option(help="Vertical focal length in px (default --fx).")]
-Cx = Annotated[float | None, typer.Option(help="Principal point x in px (default image centre).")]
-Cy = Annotated[float | None, typer.Option(help="Principal point y in px (default image centre).")]
-Baseline = Annotated[float | None, typer.Option(help="Stereo baseline in metres.")]
 Host = Annotated[str, typer.Option(help="Address to bind (127.0.0.1 = this machine only).")]
-Backend = Annotated[str, typer.Option(help=BACKEND_HELP)]
 
 
 def _check_common(depth_cap: float, fx, fy, cx, cy, baseline, host: str | None = None,
-                  ports: dict[str, int] | None = None, backend: str = "torch") -> None:
+                  ports: dict[str, int] | None = None, backend: str = DEFAULT_BACKEND,
+                  precision: str = DEFAULT_PRECISION, device: str = DEFAULT_DEVICE,
+                  calib: Path | None = None) -> None:
     """The options every explorer command shares, checked before any heavy import."""
     from svs_model.cli import options
-    from svs_model.runtime import check_backend_options
 
-    check_backend_options(backend)
-
+    options.check_model_options(precision, device, backend)
     options.check_number(depth_cap, "--depth-cap")
-    options.check_camera_options(fx, fy, cx, cy, baseline)
+    options.check_camera_options(fx, fy, cx, cy, baseline, calib)
     for option, port in (ports or {}).items():
         options.check_port(port, option)
     if ports and len(set(ports.values())) < len(ports):
@@ -64,8 +70,10 @@ def log(
     inputs: Inputs,
     right: Right = None,
     gt: Gt = None,
-    checkpoint: Checkpoint = None,
-    backend: Backend = "torch",
+    checkpoint: CheckpointOpt = DEFAULT_CHECKPOINT,
+    precision: PrecisionOpt = DEFAULT_PRECISION,
+    device: DeviceOpt = DEFAULT_DEVICE,
+    backend: BackendOpt = DEFAULT_BACKEND,
     rrd: Annotated[Path | None, typer.Option(help="Write the recording to this .rrd file.")] = None,
     spawn: Annotated[bool, typer.Option(help="Stream to a native rerun viewer.")] = False,
     serve: Annotated[bool, typer.Option(help="Serve rerun's web viewer on --host until Ctrl+C.")] = False,
@@ -73,15 +81,15 @@ def log(
     web_port: Annotated[int, typer.Option(help="--serve: HTTP port of the web viewer.")] = 9090,
     grpc_port: Annotated[int, typer.Option(help="--serve: gRPC port the viewer reads from.")] = 9876,
     depth_cap: DepthCap = 80.0,
-    calib: Calib = None, fx: Fx = None, fy: Fy = None, cx: Cx = None, cy: Cy = None,
-    baseline: Baseline = None,
+    calib: CalibOpt = None, fx: FxOpt = None, fy: FyOpt = None, cx: CxOpt = None, cy: CyOpt = None,
+    baseline: BaselineOpt = None,
 ) -> None:
     """Log predictions to rerun: one frame per step of the 'frame' timeline."""
     if sum([rrd is not None, spawn, serve]) != 1 and not (rrd is not None and serve):
         raise SVSError("choose where to log: --rrd OUT.rrd, --spawn or --serve (--rrd with --serve keeps the file)")
     _check_common(depth_cap, fx, fy, cx, cy, baseline, host=host if serve else None,
                   ports={"--web-port": web_port, "--grpc-port": grpc_port} if serve else None,
-                  backend=backend)
+                  backend=backend, precision=precision, device=device, calib=calib)
     if rrd is not None:
         from svs_model.cli import options
 
@@ -104,7 +112,7 @@ def log(
     if serve:  # before minutes of model work, not after
         check_ports_free(host, web_port, grpc_port)
     sources = discover_frames(inputs, right, gt)
-    results = FrameResults(sources, open_pipeline(checkpoint, backend),
+    results = FrameResults(sources, open_pipeline(checkpoint, backend, precision, device),
                            _camera_spec(calib, fx, fy, cx, cy, baseline), keep=1)
     settings = LogSettings(depth_cap_m=depth_cap)
     has_gt = any(s.gt for s in sources)
@@ -134,17 +142,20 @@ def view(
     inputs: Inputs,
     right: Right = None,
     gt: Gt = None,
-    checkpoint: Checkpoint = None,
-    backend: Backend = "torch",
+    checkpoint: CheckpointOpt = DEFAULT_CHECKPOINT,
+    precision: PrecisionOpt = DEFAULT_PRECISION,
+    device: DeviceOpt = DEFAULT_DEVICE,
+    backend: BackendOpt = DEFAULT_BACKEND,
     host: Host = "127.0.0.1",
     port: Annotated[int, typer.Option(help="HTTP/websocket port of the viewer.")] = 8080,
     depth_cap: DepthCap = 80.0,
     out: Annotated[Path, typer.Option(help="Folder the export button writes clouds to.")] = Path("svs_view_out"),
-    calib: Calib = None, fx: Fx = None, fy: Fy = None, cx: Cx = None, cy: Cy = None,
-    baseline: Baseline = None,
+    calib: CalibOpt = None, fx: FxOpt = None, fy: FyOpt = None, cx: CxOpt = None, cy: CyOpt = None,
+    baseline: BaselineOpt = None,
 ) -> None:
     """Explore predictions in the browser (viser): panels, P_d slider, cloud, clicks."""
-    _check_common(depth_cap, fx, fy, cx, cy, baseline, host=host, ports={"--port": port}, backend=backend)
+    _check_common(depth_cap, fx, fy, cx, cy, baseline, host=host, ports={"--port": port}, backend=backend,
+                  precision=precision, device=device, calib=calib)
     from svs_model.cli import options
 
     options.check_writable_dir(out, "--out")
@@ -154,7 +165,7 @@ def view(
     check_port_free(host, port)
     sources = discover_frames(inputs, right, gt)
     progress(f"svs view: {len(sources)} frame(s); loading the model ...")
-    pipeline = open_pipeline(checkpoint, backend)
+    pipeline = open_pipeline(checkpoint, backend, precision, device)
     spec = _camera_spec(calib, fx, fy, cx, cy, baseline)
     results = FrameResults(sources, pipeline, spec)
     progress(f"svs view: predicting {sources[0].name} (the others when you open them) ...")
@@ -171,8 +182,10 @@ def export(
     image: Annotated[Path, typer.Argument(help="The input image.")],
     out: Annotated[Path, typer.Option(help="Output: a cloud (.ply, .pcd; metres, OpenCV camera frame) "
                                            "or a mesh of the depth grid (.glb; glTF axes).")],
-    checkpoint: Checkpoint = None,
-    backend: Backend = "torch",
+    checkpoint: CheckpointOpt = DEFAULT_CHECKPOINT,
+    precision: PrecisionOpt = DEFAULT_PRECISION,
+    device: DeviceOpt = DEFAULT_DEVICE,
+    backend: BackendOpt = DEFAULT_BACKEND,
     depth_cap: DepthCap = 80.0,
     voxel: Annotated[float, typer.Option(help="Voxel size in metres for downsampling (0 = off; "
                                               "clouds only).")] = 0.05,
@@ -180,8 +193,8 @@ def export(
     edge_threshold: Annotated[float, typer.Option(help="Flying-pixel filter: drop pixels whose disparity "
                                                        "changes by more than this many px per px "
                                                        "(0 = off; a mesh never bridges a depth step).")] = 1.0,
-    calib: Calib = None, fx: Fx = None, fy: Fy = None, cx: Cx = None, cy: Cy = None,
-    baseline: Baseline = None,
+    calib: CalibOpt = None, fx: FxOpt = None, fy: FyOpt = None, cx: CxOpt = None, cy: CyOpt = None,
+    baseline: BaselineOpt = None,
 ) -> None:
     """Write the predicted point cloud or a mesh of the depth grid through open3d."""
     from svs_model.cli import options
@@ -204,9 +217,11 @@ def export(
         raise SVSError(f"--voxel: {voxel:g} m is too small (at least {MIN_VOXEL_M:g} m, or 0 to keep "
                        "every point)")
     options.check_choice(colour, COLOUR_MODES, "--colour")
-    _check_common(depth_cap, fx, fy, cx, cy, baseline, backend=backend)
+    _check_common(depth_cap, fx, fy, cx, cy, baseline, backend=backend, precision=precision, device=device,
+                  calib=calib)
     options.check_writable_file(out, "--out")
-    pipeline = open_pipeline(checkpoint, backend)  # refuses a checkpoint without svs parts first
+    # refuses a checkpoint without svs parts first
+    pipeline = open_pipeline(checkpoint, backend, precision, device)
     frame = load_frame(FrameSource(image), _camera_spec(calib, fx, fy, cx, cy, baseline))
     result = compute_methods(pipeline, frame, with_stereo=False)
     keep = result.keep(SVS, edge_threshold)   # finite depth (never +inf / the sky), no flying pixels
@@ -226,21 +241,35 @@ def export(
 def demo(
     out: Annotated[Path, typer.Option(help="Output folder.")] = Path("svs_demo_out"),
     no_serve: Annotated[bool, typer.Option("--no-serve", help="Write the outputs, do not serve the viewer.")] = False,
-    checkpoint: Checkpoint = None,
-    backend: Backend = "torch",
+    checkpoint: CheckpointOpt = DEFAULT_CHECKPOINT,
+    precision: PrecisionOpt = DEFAULT_PRECISION,
+    device: DeviceOpt = DEFAULT_DEVICE,
+    backend: BackendOpt = DEFAULT_BACKEND,
     host: Host = "127.0.0.1",
     port: Annotated[int, typer.Option(help="Port of the viser viewer.")] = 8080,
     depth_cap: DepthCap = 80.0,
+    calib: CalibOpt = None, fx: FxOpt = None, fy: FyOpt = None, cx: CxOpt = None, cy: CyOpt = None,
+    baseline: BaselineOpt = None,
 ) -> None:
-    """The shipped model on bundled SVS-Synth scenes: .rrd, .ply, panel PNGs, then the viewer."""
-    _check_common(depth_cap, None, None, None, None, None, host=None if no_serve else host,
-                  ports=None if no_serve else {"--port": port}, backend=backend)
+    """The shipped model on bundled SVS-Synth scenes: .rrd, .ply, panel PNGs, then the viewer.
+
+    The camera options set the camera of images uploaded to the viewer (the scenes keep their
+    own rendered camera)."""
+    _check_common(depth_cap, fx, fy, cx, cy, baseline, host=None if no_serve else host,
+                  ports=None if no_serve else {"--port": port}, backend=backend, precision=precision,
+                  device=device, calib=calib)
+    if no_serve and any(v is not None for v in (calib, fx, fy, cx, cy, baseline)):
+        raise SVSError("--calib / --fx / --fy / --cx / --cy / --baseline set the camera of images "
+                       "uploaded to the viewer; --no-serve starts none")
+    if calib is not None and not calib.exists():  # an upload would find out only in the page
+        raise SVSError(f"{calib}: --calib not found")
     from svs_viz.demo import print_outputs, run_demo
     from svs_viz.viser_app import Explorer, check_port_free, serve_forever, start_server
 
     if not no_serve:
         check_port_free(host, port)
-    outputs = run_demo(out, checkpoint, depth_cap, backend=backend)
+    spec = _camera_spec(calib, fx, fy, cx, cy, baseline)
+    outputs = run_demo(out, checkpoint, depth_cap, backend=backend, precision=precision, device=device)
     print_outputs(outputs)
     if no_serve:
         return
@@ -248,6 +277,6 @@ def demo(
     server = start_server(host, port)
     res = outputs.results
     Explorer(server, lambda i: res[i], len(res), [r.frame.name for r in res],
-             out_dir=out, depth_cap_m=depth_cap, pipeline=outputs.pipeline)
+             out_dir=out, depth_cap_m=depth_cap, pipeline=outputs.pipeline, camera_spec=spec)
     typer.echo(f"svs demo: http://{host}:{port}  (Ctrl+C to stop)")
     serve_forever(server)

@@ -283,6 +283,19 @@ def _camera_from_file(p: Path, width: int | None, height: int | None) -> Camera:
     raise SVSError(f"{p}: unknown calibration format (expected P_rect_02, P2, cam0 or a camera.json)")
 
 
+def check_camera_choice(calib: str | os.PathLike | None, fx: float | None, fy: float | None,
+                        cx: float | None, cy: float | None, baseline_m: float | None) -> bool:
+    """Which camera options go together: --calib or intrinsics, and with intrinsics both --fx
+    and --baseline. Returns whether intrinsics were given; SVSError otherwise."""
+    explicit = any(v is not None for v in (fx, fy, cx, cy, baseline_m))
+    if calib is not None and explicit:
+        raise SVSError("give either --calib or --fx/--fy/--cx/--cy/--baseline, not both")
+    if explicit and (fx is None or baseline_m is None):
+        raise SVSError("--fx and --baseline must be given together (--fy, --cx, --cy default to "
+                       "fx and the image centre)")
+    return explicit
+
+
 def camera_from_options(width: int, height: int, calib: str | os.PathLike | None = None,
                         fx: float | None = None, fy: float | None = None, cx: float | None = None,
                         cy: float | None = None, baseline_m: float | None = None) -> Camera | None:
@@ -292,16 +305,11 @@ def camera_from_options(width: int, height: int, calib: str | os.PathLike | None
     With intrinsics, --fx and --baseline are required; --fy defaults to fx and --cx / --cy
     to the image centre (pixel centres at integers).
     """
-    explicit = any(v is not None for v in (fx, fy, cx, cy, baseline_m))
-    if calib is not None and explicit:
-        raise SVSError("give either --calib or --fx/--fy/--cx/--cy/--baseline, not both")
+    explicit = check_camera_choice(calib, fx, fy, cx, cy, baseline_m)
     if calib is not None:
         return camera_from_calib(calib, width, height)
     if not explicit:
         return None
-    if fx is None or baseline_m is None:
-        raise SVSError("--fx and --baseline must be given together (--fy, --cx, --cy default to "
-                       "fx and the image centre)")
     fy = fx if fy is None else fy
     if not all(np.isfinite(v) and v > 0 for v in (fx, fy, baseline_m)):
         raise SVSError("--fx, --fy and --baseline must be positive and finite")
