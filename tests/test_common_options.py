@@ -153,3 +153,23 @@ def test_demo_passes_precision_and_device(monkeypatch, tmp_path, recorded):
     assert result.exit_code == 0, (result.output, result.exception)
     _check_call(recorded)
     assert (tmp_path / "demo" / "svs_demo.rrd").is_file()
+
+
+# rows of the README's Commands table that show every option ([model] and [camera] stand
+# for the common ones); `svs eval`'s row names only the main ones
+FULL_ROWS = ("predict", "view", "log", "export", "demo")
+
+
+@pytest.mark.parametrize("command", FULL_ROWS)
+def test_readme_row_shows_every_option(command):
+    from pathlib import Path
+
+    readme = (Path(__file__).resolve().parents[1] / "README.md").read_text()
+    row = next(line for line in readme.splitlines() if line.startswith(f"| `svs {command} "))
+    usage = row.split("`")[1]
+    shown = set(re.findall(r"--[a-z][a-z0-9-]*", usage))
+    shown |= set(co.MODEL_OPTIONS) if "[model]" in usage else set()
+    shown |= set(co.CAMERA_OPTIONS) if "[camera]" in usage else set()
+    group = typer.main.get_command(app)
+    options = {opt for p in group.commands[command].params for opt in p.opts if opt.startswith("--")}
+    assert options - {"--help"} <= shown, options - {"--help"} - shown
