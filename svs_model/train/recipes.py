@@ -112,7 +112,7 @@ class Recipe:
 
 
 _PAPER_SGD_WD = 5e-4
-REAL_SMN_STEPS, REAL_VSN_STEPS, REAL_E2E_STEPS = 3500, 1500, 1200
+REAL_SMN_STEPS, REAL_VSN_STEPS, REAL_E2E_STEPS = 2979, 1500, 1200
 
 RECIPES: dict[str, Recipe] = {
     "paper": Recipe(
@@ -157,16 +157,17 @@ RECIPES: dict[str, Recipe] = {
             StageRecipe(name="tiny-e2e", stage="e2e", data="synth-driving", steps=750, batch_size=2,
                         optimizer=OptimizerRecipe(name="adam", lr=1e-4, milestones=(500,)),
                         num_scenes=600, vsn_from="tiny-vsn", smn_from="tiny-smn", grad_clip=10.0),
-            # Real-photo adaptation (``--real DIR``): the real pairs (SGBM proxy labels,
-            # Depth Hints filtered, plus photometric reconstruction) mixed with both synth sets,
-            # on 384x128 crops with strong photometric augmentation.
+            # Real-photo adaptation (``--real DIR``): the real pairs with SGBM proxy labels
+            # mixed with both synth sets, on 384x128 crops with strong photometric
+            # augmentation. Proxies alone beat proxies + Depth Hints + photometric
+            # reconstruction on the held-out Karlsruhe frames (README, "Real photos"); that
+            # variant is ``--proxy-filter depth-hints --photometric-weight 1``. The shipped
+            # run was stopped by the time budget at step 2979 (milestone stays at 2450).
             StageRecipe(name="tiny-real-smn", stage="smn", data="real-pairs", steps=REAL_SMN_STEPS, batch_size=6,
-                        optimizer=OptimizerRecipe(name="adam", lr=3e-4, milestones=(int(REAL_SMN_STEPS * 0.7),),
-                                                  warmup_steps=50),
+                        optimizer=OptimizerRecipe(name="adam", lr=3e-4, milestones=(2450,), warmup_steps=50),
                         smn_from="tiny-e2e", grad_clip=10.0, crop_wh=(384, 128), augment=1.0,
                         mix=(("synth-flying", 400), ("synth-driving", 600)), real_repeat=4,
-                        photometric_weight=1.0, smoothness_weight=0.05, proxy_filter="depth-hints",
-                        ckpt_every=100, log_every=20),
+                        smoothness_weight=0.05, ckpt_every=100, log_every=20),
             StageRecipe(name="tiny-real-vsn", stage="vsn", data="real-pairs", steps=REAL_VSN_STEPS, batch_size=8,
                         optimizer=OptimizerRecipe(name="adam", lr=3e-4, milestones=(int(REAL_VSN_STEPS * 0.7),)),
                         vsn_from="tiny-e2e", grad_clip=10.0, mix=(("synth-driving", 600),), real_repeat=5,

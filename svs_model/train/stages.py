@@ -344,7 +344,8 @@ def run_recipe(preset: str, out_dir: Path, root: Path | None = None, seed: int =
     stages = [override(s, steps=steps, batch_size=batch_size, lr=lr) for s in recipe.stages
               if s.data != "real-pairs" or real_roots]
     if num_scenes is not None:
-        stages = [replace(s, num_scenes=num_scenes) for s in stages]
+        stages = [replace(s, num_scenes=num_scenes, mix=tuple((d, min(n, num_scenes)) for d, n in s.mix))
+                  for s in stages]
     if ckpt_every is not None:
         stages = [replace(s, ckpt_every=ckpt_every) for s in stages]
     if ckpt_minutes is not None:

@@ -1,0 +1,101 @@
+"""Training on real pairs without ground truth: the real-pairs stages end to end on a tiny
+folder, the recipe's real stages, and the SMN step's self-supervised terms."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from svs_model.train import stages as stages_mod
+from svs_model.train.recipes import get_recipe
+
+
+def _pair_folder(root: Path, n: int = 10) -> Path:
+    """n rectified pairs in the Karlsruhe layout, made from SVS-Synth scenes (exact pairs)."""
+    import cv2
+
+    from svs_model.synth.scene import render_scene
+
+    folder = root / "drive" / "images"
+    folder.mkdir(parents=True)
+    for i in range(n):
+        scene = render_scene(900 + i % 3, width=320, height=96, mode="driving")
+        cv2.imwrite(str(folder / f"I1_{i:06d}.png"), cv2.cvtColor(scene.left, cv2.COLOR_RGB2GRAY))
+        cv2.imwrite(str(folder / f"I2_{i:06d}.png"), cv2.cvtColor(scene.right, cv2.COLOR_RGB2GRAY))
+    return root
+
+
+def test_smn_step_adds_photometric_and_smoothness_terms():
+    recipe = replace(get_recipe("tiny").stage("tiny-real-smn"), proxy_filter="none", photometric_weight=1.0)
+    step = stages_mod.make_smn_step(recipe, sparse=True)
+
+    class Net(torch.nn.Module):
+        def __init__(self):
+            super().__init__()
+            self.d = torch.nn.Parameter(torch.tensor(3.0))
+
+        def forward(self, left, right):
+            b, _, h, w = left.shape
+            return [self.d * torch.ones(b, 1, h // 2, w // 2), self.d * torch.ones(b, 1, h, w)]
+
+    left = torch.rand(2, 3, 16, 32)
+    batch = {"left": left, "right": torch.roll(left, -3, dims=3), "disparity": torch.full((2, 1, 16, 32), 3.0),
+             "valid": torch.ones(2, 1, 16, 32, dtype=torch.bool), "exact_gt": torch.tensor([False, True])}
+    loss, parts = step(Net(), batch, 0)
+    assert set(parts) == {"l1_finest", "photometric", "smoothness"}
+    assert parts["l1_finest"].item() == 0.0
+    # the disparity is right (the right view is the left moved 3 px): photometric error is small
+    assert 0 <= parts["photometric"].item() < 0.05 and parts["smoothness"].item() == 0.0
+    assert loss.item() == pytest.approx(recipe.photometric_weight * parts["photometric"].item(), rel=1e-5)
+
+
+def test_recipe_runs_real_stages_only_with_real_roots(tmp_path, monkeypatch):
+    ran = []
+
+    def fake_run_stage(run, info=None):
+        ran.append((run.recipe.name, run.root, run.smn_from, run.vsn_from))
+        out = run.checkpoint_dir
+        out.mkdir(parents=True, exist_ok=True)
+        return out
+
+    monkeypatch.setattr(stages_mod, "run_stage", fake_run_stage)
+    monkeypatch.setattr(stages_mod.SynthSource, "prerender", lambda self, **kw: None)
+    stages_mod.run_recipe("tiny", tmp_path / "a", num_scenes=2, progress=False)
+    assert [r[0] for r in ran] == ["tiny-vsn", "tiny-smn-flying", "tiny-smn", "tiny-e2e"]
+    ran.clear()
+    real = tmp_path / "pairs"
+    stages_mod.run_recipe("tiny", tmp_path / "b", num_scenes=2, progress=False, real_roots=[real])
+    names = [r[0] for r in ran]
+    assert names[4:] == ["tiny-real-smn", "tiny-real-vsn", "tiny-real-e2e"]
+    real_smn, real_vsn, real_e2e = ran[4:]
+    assert real_smn[1] == [real] and real_smn[2].endswith("tiny-e2e")
+    assert real_vsn[3].endswith("tiny-e2e")
+    assert real_e2e[2].endswith("tiny-real-smn") and real_e2e[3].endswith("tiny-real-vsn")
+
+
+@pytest.mark.slow
+def test_real_pairs_stages_train_and_write_checkpoints(tmp_path):
+    roots = [_pair_folder(tmp_path / "pairs")]
+    recipe = get_recipe("tiny")
+    done = {}
+    for name, kind in (("tiny-real-smn", "smn"), ("tiny-real-vsn", "vsn"), ("tiny-real-e2e", "e2e")):
+        r = replace(recipe.stage(name), steps=2, batch_size=2, mix=(("synth-driving", 2),), ckpt_every=1)
+        run = stages_mod.StageRun(
+            recipe=r, preset="tiny", out_dir=tmp_path / name, checkpoint_dir=tmp_path / name / "ckpt",
+            root=roots, synth_cache=tmp_path / "synth-cache", progress=False,
+            smn_from="tiny-e2e" if kind == "smn" else (str(done.get("tiny-real-smn")) if kind == "e2e" else None),
+            vsn_from="tiny-e2e" if kind == "vsn" else (str(done.get("tiny-real-vsn")) if kind == "e2e" else None))
+        done[name] = stages_mod.run_stage(run)
+        cfg = json.loads((done[name] / "config.json").read_text())
+        data = cfg["training_data"]
+        assert data["data"] == "real-pairs" and data["val_held_out"]
+        assert data["num_samples"] == r.real_repeat * 8 + 2  # 8 train frames x repeats + the synth mix
+        assert data["val_samples"] == 2  # the last 15 % of the 10-frame drive
+        assert cfg["step"] == 2 and np.isfinite(cfg["final_loss"])
+    # the SMN and e2e stages cached one proxy label per pair they read
+    assert list((tmp_path / "tiny-real-smn" / "proxy-cache").glob("*.npz"))
