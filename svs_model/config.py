@@ -6,8 +6,10 @@ from dataclasses import asdict, dataclass, field
 
 from svs_model.errors import SVSError
 
-# The checkpoint every command that runs the model uses when none is given.
-DEFAULT_CHECKPOINT = "tiny-e2e"
+# The checkpoint every command that runs the model uses when none is given: the one
+# adapted to real photos. SVS-Synth scenes (svs demo, svs reproduce) keep the synth-trained one.
+DEFAULT_CHECKPOINT = "tiny-real-e2e"
+SYNTH_CHECKPOINT = "tiny-e2e"
 
 
 @dataclass(frozen=True)

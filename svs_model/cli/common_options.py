@@ -12,7 +12,7 @@ from typing import Annotated
 
 import typer
 
-from svs_model.config import DEFAULT_CHECKPOINT
+from svs_model.config import DEFAULT_CHECKPOINT, SYNTH_CHECKPOINT
 from svs_model.runtime import BACKEND_HELP
 
 DEFAULT_PRECISION = "fp32"
@@ -20,9 +20,10 @@ DEFAULT_DEVICE = "cpu"
 DEFAULT_BACKEND = "torch"
 
 # (no square brackets in help texts: the help renderer reads them as markup)
-CHECKPOINT_HELP = ("Checkpoint folder or shipped name: tiny-e2e, tiny-vsn, tiny-smn "
-                   "(svs_model/weights/README.md).")
-PRECISION_HELP = ("fp32 | bf16 (bfloat16 convolutions: 1.4-3x faster on CPUs with AMX; "
+CHECKPOINT_HELP = (f"Checkpoint folder or shipped name (default {DEFAULT_CHECKPOINT}, adapted to real photos; "
+                   "also tiny-real-smn, tiny-real-vsn and the synth-trained tiny-e2e, tiny-smn, tiny-vsn; "
+                   "svs_model/weights/README.md).")
+PRECISION_HELP = ("fp32 | bf16 (bfloat16 convolutions: 1.4-3x faster on CPUs with AMX, slower without; "
                   "--backend torch or openvino).")
 DEVICE_HELP = ("torch device: cpu, cuda, cuda:1, ... (--backend torch; the ONNX backends run "
                "on the CPU).")
@@ -53,7 +54,7 @@ CAMERA_OPTIONS = ("--calib", "--fx", "--fy", "--cx", "--cy", "--baseline")
 
 __all__ = [
     "BASELINE_HELP", "CALIB_HELP", "CAMERA_OPTIONS", "CHECKPOINT_HELP", "CX_HELP", "CY_HELP",
-    "DEFAULT_BACKEND", "DEFAULT_CHECKPOINT", "DEFAULT_DEVICE", "DEFAULT_PRECISION", "DEVICE_HELP",
+    "SYNTH_CHECKPOINT", "DEFAULT_BACKEND", "DEFAULT_CHECKPOINT", "DEFAULT_DEVICE", "DEFAULT_PRECISION", "DEVICE_HELP",
     "FX_HELP", "FY_HELP", "MODEL_OPTIONS", "PRECISION_HELP", "BackendOpt", "BaselineOpt",
     "CalibOpt", "CheckpointOpt", "CxOpt", "CyOpt", "DeviceOpt", "FxOpt", "FyOpt", "PrecisionOpt",
 ]
