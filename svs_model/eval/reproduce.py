@@ -289,6 +289,7 @@ def real_checkpoint_table(real_root: Path, checkpoints: Sequence[str], crop: str
     with its Velodyne scan. Returns {set: {"n_frames", "bm", "sgbm", checkpoint: {method: scores}}}."""
     from svs_model.data.kitti_stereo import KittiStereoDataset
     from svs_model.data.middlebury import MiddleburyDataset
+    from svs_model.prediction import MODE_PARTS
 
     out: dict = {"root": str(real_root), "checkpoints": list(checkpoints)}
     pipelines: dict = {}
@@ -306,7 +307,7 @@ def real_checkpoint_table(real_root: Path, checkpoints: Sequence[str], crop: str
             _, parts = ev.checkpoint_parts(ckpt)
             entry[ckpt] = {}
             for method in REAL_TABLE_METHODS:
-                if not set(ev.METHOD_PARTS[method]) <= set(parts):
+                if not set(MODE_PARTS[method]) <= set(parts):
                     continue
                 key = (ckpt, method)
                 if key not in pipelines:
