@@ -76,6 +76,13 @@ def test_common_options_have_one_help_text_and_default(option):
             assert param.default is None and param.help.startswith(help_text), param.help
             assert DEFAULT_CHECKPOINT in param.help
             continue
+        if command == "demo" and option == "--checkpoint":
+            # the demo's SVS-Synth scenes keep the synth-trained checkpoint
+            from svs_model.config import SYNTH_CHECKPOINT
+
+            assert param.default == SYNTH_CHECKPOINT != DEFAULT_CHECKPOINT
+            assert param.help.startswith(help_text) and SYNTH_CHECKPOINT in param.help
+            continue
         assert (param.help, param.default) == (help_text, default), (command, option)
 
 
@@ -151,7 +158,9 @@ def test_demo_passes_precision_and_device(monkeypatch, tmp_path, recorded):
     result = runner.invoke(app, ["demo", "--no-serve", "--out", str(tmp_path / "demo"),
                                  "--precision", "bf16", "--device", "cpu"])
     assert result.exit_code == 0, (result.output, result.exception)
-    _check_call(recorded)
+    from svs_model.config import SYNTH_CHECKPOINT
+
+    _check_call(recorded, checkpoint=SYNTH_CHECKPOINT)  # synth scenes: the synth-trained model
     assert (tmp_path / "demo" / "svs_demo.rrd").is_file()
 
 
