@@ -15,7 +15,7 @@ from typer.testing import CliRunner
 
 from svs_model.checkpoint import SHIPPED_DIR, load_checkpoint, save_checkpoint
 from svs_model.cli.main import app
-from svs_model.config import VSNConfig, get_preset
+from svs_model.config import DEFAULT_CHECKPOINT, VSNConfig, get_preset
 from svs_model.errors import SVSError
 from svs_model.io_utils import load_npy, write_image_rgb
 from svs_model.networks import SVSNet
@@ -33,7 +33,7 @@ from svs_model.runtime import backends  # noqa: E402
 from svs_model.runtime.onnx_export import export_onnx, weights_digest  # noqa: E402
 
 SVS = Path(sys.executable).parent / "svs"
-TINY = "tiny-e2e"
+TINY = DEFAULT_CHECKPOINT  # what load_pipeline() without a checkpoint loads
 
 needs_shipped = pytest.mark.skipif(not (SHIPPED_DIR / TINY / "config.json").is_file(),
                                    reason="no shipped tiny-e2e checkpoint")
@@ -178,7 +178,7 @@ def test_other_modes_and_batches_through_onnxruntime(frame, pipes):
 
 @needs_shipped
 def test_user_file_is_run_and_must_match_the_checkpoint(exported, frame, pipes):
-    pipe = load_pipeline(backend="openvino", onnx_path=str(exported))
+    pipe = load_pipeline(TINY, backend="openvino", onnx_path=str(exported))  # the exported weights
     assert pipe.runner.user_file is not None
     ref = pipes["torch"].predict(frame)
     assert np.abs(pipe.predict(frame).disparity_px - ref.disparity_px).mean() < 0.005 * ref.disparity_px.mean()
@@ -215,7 +215,7 @@ def bigger(tmp_path_factory) -> Path:
 @pytest.mark.parametrize("backend", ["onnxruntime", "openvino"])
 def test_mismatched_and_corrupt_files_are_refused(exported, bigger, tmp_path, backend):
     other_preset = _with_metadata(exported, tmp_path / "paper.onnx", preset="paper")
-    with pytest.raises(SVSError, match="exported with preset paper .* but checkpoint tiny-e2e has tiny"):
+    with pytest.raises(SVSError, match=f"exported with preset paper .* but checkpoint {TINY} has tiny"):
         load_pipeline(backend=backend, onnx_path=str(other_preset))
     with pytest.raises(SVSError, match="exported with VSN input size 640x192 .* has 320x96"):
         load_pipeline(backend=backend, onnx_path=str(bigger))

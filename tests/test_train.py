@@ -539,6 +539,9 @@ def _signal_at(step_to_signal: int, signum: int):
     return step
 
 
+# slow target: after ONNX Runtime / OpenVINO have loaded in the same pytest process (the
+# default suite runs test_onnx first), a self-sent SIGTERM ends pytest itself
+@pytest.mark.slow
 @pytest.mark.parametrize("signame, code", [("SIGTERM", 143), ("SIGINT", 130)])
 def test_signal_finishes_the_step_saves_and_resumes_bit_exactly(tmp_path, signame, code):
     """SIGTERM / SIGINT mid-run: the step finishes, the state is saved (long before
