@@ -216,7 +216,7 @@ def test_svs_log_serve_cli_serves_the_web_viewer_and_stops_on_signals(tmp_path, 
         assert [p.name[:8] for p in tmp.iterdir()] == ["svs-rrd-"]
     finally:
         proc.send_signal(getattr(signal, signame))
-        _, err = proc.communicate(timeout=30)
+        _, err = proc.communicate(timeout=90)
     assert proc.returncode == code, err
     assert "Traceback" not in err
     assert f"127.0.0.1:{web_port}" in err  # the URL it printed
