@@ -8,7 +8,8 @@ import cv2
 import numpy as np
 import pytest
 
-from svs_model.data.real_pairs import RealPairsDataset, discover_pairs, read_rectified_calib
+from svs_model.data.calib import camera_from_calib
+from svs_model.data.real_pairs import RealPairsDataset, discover_pairs
 from svs_model.errors import SVSError
 
 REAL_TRAIN = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "real-train"
@@ -98,8 +99,8 @@ def test_empty_folder_and_bad_calib(tmp_path):
         discover_pairs(tmp_path)
     calib = tmp_path / "calib.txt"
     calib.write_text("P1: 0 0 0 0 0 0 0 0 0 0 1 0\nP2: 0 0 0 0 0 0 0 0 0 0 1 0\n")
-    with pytest.raises(SVSError, match="finite and positive"):
-        read_rectified_calib(calib, 64, 40)
+    with pytest.raises(SVSError, match="fx must be a finite positive number"):
+        camera_from_calib(calib, 64, 40)
 
 
 @pytest.mark.skipif(not REAL_TRAIN.is_dir(), reason="../shared/data/real-train not present")

@@ -15,8 +15,9 @@ def reproduce(
     checkpoints: Annotated[Path | None, typer.Option(help="Folder holding tiny-vsn/, tiny-smn/, tiny-e2e/ "
                                                           "(default: the shipped checkpoints).")] = None,
     size: Annotated[str, typer.Option(help="Scene size WxH.")] = "1242x375",
-    real_data: Annotated[Path | None, typer.Option(help="Real frames folder (default ../shared/data/real "
-                                                        "from the cwd or the repo, when present).")] = None,
+    real_data: Annotated[Path | None, typer.Option(help="Real frames with ground truth, laid out as in "
+                                                        "docs/data.md (default: a shared/data/real folder next "
+                                                        "to the working or repository folder, when present).")] = None,
     no_real: Annotated[bool, typer.Option("--no-real", help="Skip the real frames.")] = False,
     preset: Annotated[str, typer.Option(help="Preset of the checkpoints.")] = "tiny",
     crop: Annotated[str, typer.Option(help="Depth crop: garg | eigen | none.")] = "garg",

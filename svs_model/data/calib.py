@@ -278,9 +278,26 @@ def _camera_from_file(p: Path, width: int | None, height: int | None) -> Camera:
                      baseline_m=mb["baseline_m"], width=mb["width"], height=mb["height"])
         return cam if width is None or height is None else _resize(cam, width, height)
     kv = read_key_values(p)
+    two_view = any(a in kv and b in kv for a, b in (("P1", "P2"), ("P1_roi", "P2_roi")))
+    if two_view and "P0" not in kv and "P_rect_02" not in kv:
+        return _two_view_camera_from_kv(kv, p, width, height)
     if "P_rect_02" in kv or "P2" in kv:
         return _kitti_camera_from_kv(p, width, height)
     raise SVSError(f"{p}: unknown calibration format (expected P_rect_02, P2, cam0 or a camera.json)")
+
+
+def _two_view_camera_from_kv(kv: dict[str, str], path: Path, width: int | None, height: int | None) -> Camera:
+    """A rectified two-camera calib.txt (Karlsruhe sequences: ``P1`` left, ``P2`` right).
+    Its images are the rectified ROI crops, so ``P1_roi`` / ``P2_roi`` win when present;
+    baseline = -P2[0, 3] / fx. The matrices refer to the image itself (no rescale)."""
+    if width is None or height is None:
+        raise SVSError(f"{path}: this calibration needs the image size")
+    left_key, right_key = ("P1_roi", "P2_roi") if "P1_roi" in kv and "P2_roi" in kv else ("P1", "P2")
+    p1, p2 = _matrix(kv, left_key, (3, 4), path), _matrix(kv, right_key, (3, 4), path)
+    fx = float(p1[0, 0])
+    baseline = -float(p2[0, 3]) / fx if fx else 0.0
+    return Camera(fx=fx, fy=float(p1[1, 1]), cx=float(p1[0, 2]), cy=float(p1[1, 2]),
+                  baseline_m=baseline, width=width, height=height)
 
 
 def check_camera_choice(calib: str | os.PathLike | None, fx: float | None, fy: float | None,

@@ -26,9 +26,8 @@ import re
 from dataclasses import dataclass
 from pathlib import Path
 
-import numpy as np
-
 from svs_model.camera import Camera, kitti_default_camera
+from svs_model.data.calib import camera_from_calib
 from svs_model.data.checks import check_index, read_rectified_pair
 from svs_model.data.sample import StereoSample
 from svs_model.errors import SVSError
@@ -111,32 +110,6 @@ def _calib_file(folder: Path) -> Path | None:
     return None
 
 
-def read_rectified_calib(path: Path, width: int, height: int) -> Camera:
-    """The left camera of a calibration file for a ``width`` x ``height`` image.
-
-    Karlsruhe ``calib.txt``: the images are the rectified ROI crops, so ``P1_roi`` /
-    ``P2_roi`` (when present) give fx, cx, cy and baseline = -P2[0, 3] / fx.
-    """
-    from svs_model.data.calib import camera_from_calib, read_key_values
-
-    if path.name == "calib.txt":
-        kv = read_key_values(path)
-        for left_key, right_key in (("P1_roi", "P2_roi"), ("P1", "P2")):
-            if left_key in kv and right_key in kv and "P_rect_02" not in kv and "P0" not in kv:
-                try:
-                    p1 = np.array(kv[left_key].split(), np.float64).reshape(3, 4)
-                    p2 = np.array(kv[right_key].split(), np.float64).reshape(3, 4)
-                except ValueError:
-                    raise SVSError(f"{path}: {left_key}/{right_key} are not 3x4 matrices") from None
-                fx, fy = p1[0, 0], p1[1, 1]
-                baseline = -p2[0, 3] / fx if fx else 0.0
-                if not (np.isfinite([fx, fy, baseline]).all() and fx > 0 and fy > 0 and baseline > 0):
-                    raise SVSError(f"{path}: focal length and baseline must be finite and positive")
-                return Camera(fx=float(fx), fy=float(fy), cx=float(p1[0, 2]), cy=float(p1[1, 2]),
-                              baseline_m=float(baseline), width=width, height=height)
-    return camera_from_calib(path, width, height)
-
-
 class RealPairsDataset:
     """Rectified pairs under one or more roots, as ``StereoSample`` without ground truth.
 
@@ -177,7 +150,7 @@ class RealPairsDataset:
         if key not in self._cameras:
             calib = _calib_file(folder) or (_calib_file(folder.parent) if folder.name == "data" else None)
             if calib is not None:
-                self._cameras[key] = (read_rectified_calib(calib, width, height), str(calib))
+                self._cameras[key] = (camera_from_calib(calib, width, height), str(calib))
             else:
                 self._cameras[key] = (kitti_default_camera(width, height), "kitti-default")
         return self._cameras[key]

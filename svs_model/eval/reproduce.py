@@ -232,13 +232,13 @@ def rows_of(runs: Sequence[Run]) -> list[str]:
 # ---------------------------------------------------------------------------------------
 
 def find_real_data(explicit: Path | None) -> Path | None:
-    """``--real-data`` if given (must exist), else ../shared/data/real seen from the cwd or
-    from the package's repository root; None when neither exists."""
+    """``--real-data`` if given (must exist), else a ``shared/data/real`` folder next to the
+    working folder or the repository root; None when neither exists."""
     if explicit is not None:
         if not Path(explicit).is_dir():
             raise SVSError(f"{explicit}: --real-data folder not found")
         return Path(explicit)
-    repo_root = Path(__file__).resolve().parents[1]
+    repo_root = Path(__file__).resolve().parents[2]  # svs_model/eval/reproduce.py -> the repository
     for base in (Path.cwd(), repo_root):
         cand = base.parent / "shared" / "data" / "real"
         if cand.is_dir():
