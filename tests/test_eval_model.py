@@ -73,7 +73,7 @@ def test_eval_kitti2015_svs_matches_direct_metrics(ckpts, synth_kitti2015, tmp_p
         p = pipe.predict(s.left, camera=s.camera)
         cam = s.camera.resized(*s.size_wh)
         preds[s.source_id] = disparity_to_depth(p.disparity_px, cam.fx, cam.baseline_m)
-        gts[s.source_id] = disparity_to_depth(s.disparity_px, cam.fx, cam.baseline_m) * s.valid
+        gts[s.source_id] = np.where(s.valid, disparity_to_depth(s.disparity_px, cam.fx, cam.baseline_m), 0.0)
         disp_preds[s.source_id] = p.disparity_px
         disp_gts[s.source_id] = (s.disparity_px, s.valid & (s.disparity_px > 0), s.obj_map)
     for cap in (80, 50):
