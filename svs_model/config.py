@@ -105,6 +105,15 @@ PRESETS: dict[str, SVSConfig] = {
         smn=SMNConfig(encoder_channels=(8, 16, 32, 48, 64, 96), redir_channels=8,
                       decoder_channels=(48, 32, 24, 16, 8, 4), max_displacement=20),
     ),
+    # The width probe of the real-photo work: tiny's VSN, an SMN twice as wide (4x the
+    # SMN's FLOPs, 1.9 M parameters). Trained only to measure whether width limits matching.
+    "small": SVSConfig(
+        preset="small",
+        vsn=VSNConfig(width=320, height=96, num_disparities=33, vgg_channels=(8, 16, 32, 48, 64),
+                      branch_channels=12, top="conv", fc_channels=0),
+        smn=SMNConfig(encoder_channels=(16, 32, 64, 96, 128, 192), redir_channels=16,
+                      decoder_channels=(96, 64, 48, 32, 16, 8), max_displacement=20),
+    ),
 }
 
 

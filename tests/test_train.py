@@ -355,6 +355,9 @@ def _svs(*args: str, cwd: Path, timeout: float = 300) -> subprocess.CompletedPro
     (["train", "smn", "--out", "o", "--data", "kitti2015"], "needs --root"),
     (["train", "recipe", "--out", "o", "--data", "kitti2015"], "sets --data"),
     (["train", "vsn", "--out", "o", "--rerun", "x.txt"], "expected a .rrd"),
+    (["train", "smn", "--out", "o", "--recipe-stage", "tiny-real-vsn"], "not a smn stage of the tiny recipe"),
+    (["train", "smn", "--out", "o", "--recipe-stage", "nope"], "not a smn stage of the tiny recipe"),
+    (["train", "recipe", "--out", "o", "--recipe-stage", "tiny-smn-match"], "drop it for `train recipe`"),
     (["train", "e2e", "--out", "o", "--device", "cpu", "--vsn-from", "nope", "--smn-from", "nope"],
      "checkpoint 'nope' not found"),
 ])
@@ -413,6 +416,16 @@ def test_three_stages_chain_into_loadable_checkpoints(tmp_path, fake_synth):
     drift = max((a - b).abs().max().item() for a, b in zip(vsn_model.vsn.state_dict().values(),
                                                            model.vsn.state_dict().values(), strict=True))
     assert 0 < drift < 0.05
+
+
+def test_recipe_stage_option_runs_the_named_stage(tmp_path, fake_synth):
+    from svs_model.checkpoint import load_checkpoint
+
+    _invoke(["train", "smn", "--recipe-stage", "tiny-smn-match", "--steps", "1", "--batch-size", "1",
+             "--num-scenes", "4", "--device", "cpu", "--workers", "0", "--no-progress", "--out", str(tmp_path / "m")])
+    _, info = load_checkpoint(tmp_path / "m" / "tiny-smn", preset="tiny", stage="smn")
+    assert info["name"] == "tiny-smn-match" and info["recipe"]["crop_wh"] == [384, 128]
+    assert info["training_data"]["data"] == "synth-flying"
 
 
 def test_batchnorm_vsn_stage_continues_without_bn_folded(tmp_path, fake_synth):

@@ -71,9 +71,11 @@ def test_recipe_runs_real_stages_only_with_real_roots(tmp_path, monkeypatch):
     real = tmp_path / "pairs"
     stages_mod.run_recipe("tiny", tmp_path / "b", num_scenes=2, progress=False, real_roots=[real])
     names = [r[0] for r in ran]
-    assert names[4:] == ["tiny-real-smn", "tiny-real-vsn", "tiny-real-e2e"]
-    real_smn, real_vsn, real_e2e = ran[4:]
-    assert real_smn[1] == [real] and real_smn[2].endswith("tiny-e2e")
+    # the matching stage (SVS-Synth flying objects) belongs to the real chain only
+    assert names[4:] == ["tiny-smn-match", "tiny-real-smn", "tiny-real-vsn", "tiny-real-e2e"]
+    match, real_smn, real_vsn, real_e2e = ran[4:]
+    assert match[1] == tmp_path / "b" / "synth-cache" and match[2] is None
+    assert real_smn[1] == [real] and real_smn[2].endswith("tiny-smn-match")
     assert real_vsn[3].endswith("tiny-e2e")
     assert real_e2e[2].endswith("tiny-real-smn") and real_e2e[3].endswith("tiny-real-vsn")
 
@@ -94,8 +96,31 @@ def test_real_pairs_stages_train_and_write_checkpoints(tmp_path):
         cfg = json.loads((done[name] / "config.json").read_text())
         data = cfg["training_data"]
         assert data["data"] == "real-pairs" and data["val_held_out"]
-        assert data["num_samples"] == r.real_repeat * 8 + 2  # 8 train frames x repeats + the synth mix
+        # 8 train frames (x2 where the stage adds their flip-and-swap copies) x repeats + the synth mix
+        assert data["num_samples"] == r.real_repeat * 8 * (2 if r.flip_swap else 1) + 2
         assert data["val_samples"] == 2  # the last 15 % of the 10-frame drive
         assert cfg["step"] == 2 and np.isfinite(cfg["final_loss"])
     # the SMN and e2e stages cached one proxy label per pair they read
     assert list((tmp_path / "tiny-real-smn" / "proxy-cache").glob("*.npz"))
+
+
+def test_flip_swap_source_mirrors_and_swaps_each_pair(tmp_path):
+    from svs_model.data.real_pairs import RealPairsDataset
+    from svs_model.train.datasets import FlipSwapSource, open_real_pairs
+
+    root = _pair_folder(tmp_path / "pairs", n=4)
+    plain = RealPairsDataset([root], split="all")
+    both = FlipSwapSource(plain)
+    assert len(both) == 8 and len(set(both.ids)) == 8
+    a, b = plain[1], both[5]
+    np.testing.assert_array_equal(b.left, a.right[:, ::-1])
+    np.testing.assert_array_equal(b.right, a.left[:, ::-1])
+    assert b.camera.cx == pytest.approx(a.camera.width - 1 - a.camera.cx)
+    with pytest.raises(IndexError):
+        both[8]
+    # each mirrored pair gets proxy labels of its own: positive disparities of the new left view
+    labelled = open_real_pairs(root, "all", labels=True, cache_dir=tmp_path / "cache", flip=True)
+    s0, s4 = labelled[0], labelled[4]
+    assert s4.valid.mean() > 0.2 and (s4.disparity_px[s4.valid] > 0).all()
+    assert not np.array_equal(s0.disparity_px, s4.disparity_px)
+    assert len(list((tmp_path / "cache").glob("*.npz"))) == 2

@@ -46,6 +46,7 @@ def train(
     ckpt_minutes: Annotated[float | None, typer.Option("--ckpt-minutes", help="also save it every M minutes "
                                                        "of training (default 5; 0 = by steps only). "
                                                        "Ctrl+C / SIGTERM save it too, then exit 130 / 143")] = None,
+    recipe_stage: Annotated[str | None, typer.Option("--recipe-stage", help="run this named stage of the preset's recipe (e.g. tiny-smn-match; default: the stage of this kind that trains on --data)")] = None,
     batchnorm: Annotated[bool, typer.Option("--batchnorm", help="vsn: BatchNorm in the pool1..pool4 branches "
                                             "(the authors' first stage); a later `train vsn --vsn-from` "
                                             "run continues without it, BN folded into the convs")] = False,
@@ -84,6 +85,8 @@ def train(
         raise SVSError("--real is for `train recipe`; a single stage takes --data real-pairs --root DIR")
     recipe = get_recipe(preset)
     if stage == "recipe":
+        if recipe_stage is not None:
+            raise SVSError("--recipe-stage names one stage of `train vsn|smn|e2e`; drop it for `train recipe`")
         if data is not None or vsn_from or smn_from or batchnorm or optimizer:
             raise SVSError("train recipe sets --data, --vsn-from, --smn-from, --optimizer and the VSN's "
                            "BatchNorm per stage; drop them")
@@ -94,7 +97,12 @@ def train(
                    num_workers=workers, progress=progress, real_roots=real or None,
                    ckpt_every=ckpt_every, ckpt_minutes=ckpt_minutes)
         return
-    stage_recipe = override(recipe.stage(stage, data), steps=steps, batch_size=batch_size, lr=lr, data=data,
+    names = [s.name for s in recipe.stages if s.stage == stage]
+    if recipe_stage is not None and recipe_stage not in names:
+        raise SVSError(f"--recipe-stage {recipe_stage!r}: not a {stage} stage of the {preset} recipe "
+                       f"(choose one of {', '.join(names)})")
+    chosen = recipe.stage(recipe_stage or stage, data)
+    stage_recipe = override(chosen, steps=steps, batch_size=batch_size, lr=lr, data=data,
                             optimizer=optimizer, photometric_weight=photometric_weight,
                             proxy_filter=proxy_filter)
     if num_scenes is not None:

@@ -32,6 +32,7 @@ from svs_model.data.augment import (
     PAPER_VSN_BASE_SCALE,
     PAPER_VSN_WH,
     e2e_augment,
+    flip_swap,
     photometric_augment,
     resize_sample,
     smn_augment,
@@ -269,12 +270,34 @@ def real_roots(root) -> list[Path]:
     return [Path(r) for r in roots]
 
 
-def open_real_pairs(root, split: str, labels: bool, cache_dir: Path | None):
+class FlipSwapSource:
+    """A source of pairs twice over: index ``i < n`` is pair i, ``i >= n`` is pair i - n
+    mirrored with its views swapped (monodepth's flip-and-swap): the mirrored right view
+    becomes a left view, so a real pair trains the stereo network on both of its views.
+    Ground truth is dropped from the mirrored copies (proxy labels are made for them anew)."""
+
+    def __init__(self, source):
+        self.source = source
+        self.ids = [*source.ids, *(f"{i}/flip-swap" for i in source.ids)]
+
+    def __len__(self) -> int:
+        return 2 * len(self.source)
+
+    def __getitem__(self, index: int) -> StereoSample:
+        n = len(self.source)
+        if not 0 <= index < 2 * n:
+            raise IndexError(index)
+        return self.source[index] if index < n else flip_swap(self.source[index - n])
+
+
+def open_real_pairs(root, split: str, labels: bool, cache_dir: Path | None, flip: bool = False):
     """Real rectified pairs (train / val frame ranges), with SGBM proxy labels when
-    ``labels`` (the SMN and e2e stages)."""
+    ``labels`` (the SMN and e2e stages); ``flip`` adds each pair's flip-and-swap copy."""
     from svs_model.data.real_pairs import RealPairsDataset
 
     ds = RealPairsDataset(real_roots(root), split=split)
+    if flip:
+        ds = FlipSwapSource(ds)
     if not labels:
         return ds
     from svs_model.train.proxy_labels import ProxyLabelledSource

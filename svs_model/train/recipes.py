@@ -57,6 +57,10 @@ class StageRecipe:
         and edge-aware smoothness terms on the finest disparity (0 = off).
     proxy_filter: ``none`` (every valid SGBM proxy pixel is a label) or ``depth-hints``
         (only where the proxy rebuilds the left view better than the prediction).
+    flip_swap: ``real-pairs`` stages: also train on each real pair mirrored with its views
+        swapped (the right view as a left view, with its own proxy labels).
+    real_chain: a stage of the real-photo chain only: ``svs train recipe`` runs it only
+        with ``--real``, even when its data is SVS-Synth.
     """
 
     name: str
@@ -85,6 +89,8 @@ class StageRecipe:
     photometric_weight: float = 0.0
     smoothness_weight: float = 0.0
     proxy_filter: str = "none"
+    flip_swap: bool = False
+    real_chain: bool = False
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -112,7 +118,8 @@ class Recipe:
 
 
 _PAPER_SGD_WD = 5e-4
-REAL_SMN_STEPS, REAL_VSN_STEPS, REAL_E2E_STEPS = 2979, 1500, 1200
+MATCH_STEPS = 5000
+REAL_SMN_STEPS, REAL_VSN_STEPS, REAL_E2E_STEPS = 6000, 1500, 1200
 
 RECIPES: dict[str, Recipe] = {
     "paper": Recipe(
@@ -163,10 +170,18 @@ RECIPES: dict[str, Recipe] = {
             # reconstruction on the held-out Karlsruhe frames (README, "Real photos"); that
             # variant is ``--proxy-filter depth-hints --photometric-weight 1``. The shipped
             # run was stopped by the time budget at step 2979 (milestone stays at 2450).
+            # Matching first: tiny-smn-flying's 1000 steps left the SMN at D1 83 % on held-out
+            # flying objects (it had learned the driving world's layout, not to match), so
+            # the real chain starts with a long flying-objects stage on crops, from scratch.
+            StageRecipe(name="tiny-smn-match", stage="smn", data="synth-flying", steps=MATCH_STEPS, batch_size=8,
+                        optimizer=OptimizerRecipe(name="adam", lr=1e-3, milestones=(3500, 4500), warmup_steps=100),
+                        num_scenes=1000, grad_clip=10.0, crop_wh=(384, 128), augment=0.5,
+                        ckpt_every=250, log_every=20, real_chain=True),
             StageRecipe(name="tiny-real-smn", stage="smn", data="real-pairs", steps=REAL_SMN_STEPS, batch_size=6,
-                        optimizer=OptimizerRecipe(name="adam", lr=3e-4, milestones=(2450,), warmup_steps=50),
-                        smn_from="tiny-e2e", grad_clip=10.0, crop_wh=(384, 128), augment=1.0,
-                        mix=(("synth-flying", 400), ("synth-driving", 600)), real_repeat=4,
+                        optimizer=OptimizerRecipe(name="adam", lr=3e-4, milestones=(int(REAL_SMN_STEPS * 0.8),),
+                                                  warmup_steps=50),
+                        smn_from="tiny-smn-match", grad_clip=10.0, crop_wh=(384, 128), augment=1.0,
+                        mix=(("synth-flying", 1000), ("synth-driving", 600)), real_repeat=4, flip_swap=True,
                         smoothness_weight=0.05, ckpt_every=100, log_every=20),
             StageRecipe(name="tiny-real-vsn", stage="vsn", data="real-pairs", steps=REAL_VSN_STEPS, batch_size=8,
                         optimizer=OptimizerRecipe(name="adam", lr=3e-4, milestones=(int(REAL_VSN_STEPS * 0.7),)),
@@ -220,3 +235,15 @@ def override(stage: StageRecipe, steps: int | None = None, batch_size: int | Non
     return replace(stage, optimizer=opt,
                    steps=steps or stage.steps, batch_size=batch_size or stage.batch_size,
                    data=data or stage.data, curriculum_steps=stage.curriculum_steps or stage.steps)
+
+
+def _width_probe() -> Recipe:
+    """``small``: tiny's matching stage on the twice-as-wide SMN, for the same wall time
+    (a ``small`` step takes ~2.1x a tiny one on one core: 1.12 s against 0.54 s at batch 8)."""
+    match = RECIPES["tiny"].stage("tiny-smn-match")
+    steps = MATCH_STEPS // 2
+    opt = replace(match.optimizer, milestones=tuple(m // 2 for m in match.optimizer.milestones), warmup_steps=50)
+    return Recipe(preset="small", stages=(replace(match, name="small-smn-match", steps=steps, optimizer=opt),))
+
+
+RECIPES["small"] = _width_probe()

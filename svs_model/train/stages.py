@@ -239,7 +239,7 @@ def open_real_sources(run: StageRun, render_wh: tuple[int, int]):
     r = run.recipe
     labels = r.stage != "vsn"
     proxy_cache = run.proxy_cache or run.out_dir / "proxy-cache"
-    real_train = open_real_pairs(run.root, "train", labels, proxy_cache)
+    real_train = open_real_pairs(run.root, "train", labels, proxy_cache, flip=r.flip_swap)
     real_val = open_real_pairs(run.root, "val", labels, proxy_cache)
     parts, repeats = [real_train], [r.real_repeat]
     for data, num in r.mix:
@@ -342,7 +342,7 @@ def run_recipe(preset: str, out_dir: Path, root: Path | None = None, seed: int =
     ensure_writable_dir(out_dir)
     info = init_distributed(device)
     stages = [override(s, steps=steps, batch_size=batch_size, lr=lr) for s in recipe.stages
-              if s.data != "real-pairs" or real_roots]
+              if not (s.data == "real-pairs" or s.real_chain) or real_roots]
     if num_scenes is not None:
         stages = [replace(s, num_scenes=num_scenes, mix=tuple((d, min(n, num_scenes)) for d, n in s.mix))
                   for s in stages]
