@@ -108,6 +108,25 @@ def test_training_reduces_loss_on_a_fixed_batch(tmp_path):
     assert result.history[-1]["samples_per_s"] > 0
 
 
+def test_amp_on_cpu_autocasts_to_bfloat16_and_keeps_float32_weights(tmp_path):
+    seen = []
+
+    def step(net, batch, i):
+        out = net(batch["x"])
+        seen.append((torch.is_autocast_enabled("cpu"), torch.get_autocast_dtype("cpu"), out.dtype))
+        return ((out.float() - batch["y"]) ** 2).mean(), {}
+
+    model = toy_model()
+    before = [p.detach().clone() for p in model.parameters()]
+    train_loop(model, model, ToyRegression(), step, toy_opts(tmp_path / "amp", 3, amp=True))
+    assert seen == [(True, torch.bfloat16, torch.bfloat16)] * 3
+    assert all(p.dtype == torch.float32 for p in model.parameters())
+    assert any((p - b).abs().max() > 0 for p, b in zip(model.parameters(), before, strict=True))
+    seen.clear()
+    train_loop(model, model, ToyRegression(), step, toy_opts(tmp_path / "fp32", 1))
+    assert seen == [(False, torch.bfloat16, torch.float32)]
+
+
 def test_nan_guard_stops_and_keeps_last_good_checkpoint(tmp_path):
     def nan_step(net, batch, step):
         loss, extras = toy_step(net, batch, step)
@@ -351,7 +370,6 @@ def _svs(*args: str, cwd: Path, timeout: float = 300) -> subprocess.CompletedPro
     (["train", "vsn", "--out", "o", "--steps", "0"], "--steps must be >= 1"),
     (["train", "vsn", "--out", "o", "--resume", "--device", "cpu"], "--resume: no training state"),
     (["train", "e2e", "--out", "o", "--device", "cpu"], "needs --vsn-from"),
-    (["train", "vsn", "--out", "o", "--device", "cpu", "--amp"], "--amp needs a CUDA device"),
     (["train", "smn", "--out", "o", "--data", "kitti2015"], "needs --root"),
     (["train", "recipe", "--out", "o", "--data", "kitti2015"], "sets --data"),
     (["train", "vsn", "--out", "o", "--rerun", "x.txt"], "expected a .rrd"),

@@ -37,7 +37,7 @@ def train(
     seed: Annotated[int, typer.Option("--seed", help="seed of initialisation, data order and augmentation")] = 0,
     rerun: Annotated[Path | None, typer.Option("--rerun", help="log training curves and sample predictions to this .rrd")] = None,
     device: Annotated[str, typer.Option("--device", help="auto, cpu or cuda")] = "auto",
-    amp: Annotated[bool, typer.Option("--amp", help="mixed precision (CUDA only)")] = False,
+    amp: Annotated[bool, typer.Option("--amp", help="mixed precision: float16 on CUDA, bfloat16 autocast on the CPU (faster only on CPUs with AVX512-BF16 or AMX)")] = False,
     num_scenes: Annotated[int | None, typer.Option("--num-scenes", help="SVS-Synth training scenes (default: the recipe's)")] = None,
     workers: Annotated[int | None, typer.Option("--workers", help="DataLoader worker processes")] = None,
     progress: Annotated[bool, typer.Option("--progress/--no-progress", help="show the progress bar")] = True,

@@ -438,8 +438,12 @@ class _Trainer:
         params = [p for p in trainable.parameters() if p.requires_grad]
         self.optimizer = build_optimizer(params, opts.optimizer)
         self.scheduler = build_scheduler(self.optimizer, opts.optimizer)
-        self.use_amp = opts.amp and info.device.type == "cuda"
-        self.scaler = torch.amp.GradScaler("cuda", enabled=self.use_amp)
+        # Mixed precision: float16 + loss scaling on CUDA; bfloat16 autocast on the CPU (its
+        # 8-bit exponent needs no scaling), faster only where the CPU has AVX512-BF16 or AMX.
+        self.use_amp = opts.amp
+        self.amp_device = "cuda" if info.device.type == "cuda" else "cpu"
+        self.amp_dtype = torch.float16 if self.amp_device == "cuda" else torch.bfloat16
+        self.scaler = torch.amp.GradScaler("cuda", enabled=self.use_amp and self.amp_device == "cuda")
         self.sampler = ResumableSampler(dataset, info.world_size, info.rank, seed=opts.seed)
         self.batches_per_epoch = self.sampler.num_samples // opts.batch_size
         if self.batches_per_epoch < 1:
@@ -520,7 +524,7 @@ class _Trainer:
     def train_step(self, batch: dict) -> tuple[float, dict]:
         self.net.train()
         batch = _to_device(batch, self.info.device)
-        with torch.autocast("cuda", dtype=torch.float16, enabled=self.use_amp):
+        with torch.autocast(self.amp_device, dtype=self.amp_dtype, enabled=self.use_amp):
             loss, extras = self.step_fn(self.net, batch, self.step)
         loss_value = _all_reduce_mean(loss.detach().float(), self.info).item()
         if not math.isfinite(loss_value):

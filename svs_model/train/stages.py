@@ -118,7 +118,7 @@ def label_mask(recipe: StageRecipe, batch: dict, left: torch.Tensor, right: torc
 
 def make_smn_step(recipe: StageRecipe, sparse: bool):
     def smn_step(net: nn.Module, batch: dict, step: int) -> tuple[torch.Tensor, dict]:
-        pyramid = net(batch["left"], batch["right"])
+        pyramid = [p.float() for p in net(batch["left"], batch["right"])]  # bf16 under --amp on the CPU
         weights = level_weights(len(pyramid), recipe.loss_schedule, _progress(recipe, step))
         valid = label_mask(recipe, batch, batch["left"], batch["right"], pyramid[-1])
         loss, per_level = multiscale_disparity_loss(pyramid, batch["disparity"], valid,
@@ -262,8 +262,6 @@ def run_stage(run: StageRun, info: DistInfo | None = None) -> Path:
     if run.resume and not (run.out_dir / "last").is_dir() and not (run.out_dir / ".last.old").is_dir():
         raise SVSError(f"--resume: no training state in {run.out_dir / 'last'} (run without --resume to start)")
     info = info or init_distributed(run.device)
-    if run.amp and info.device.type != "cuda":
-        raise SVSError("--amp needs a CUDA device (mixed precision is CUDA-only here); drop --amp")
     model = build_model(run, cfg)
     render_wh = cfg.smn_size_wh
     if r.data == "real-pairs":
