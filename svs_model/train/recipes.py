@@ -119,7 +119,7 @@ class Recipe:
 
 _PAPER_SGD_WD = 5e-4
 MATCH_STEPS = 5000
-REAL_SMN_STEPS, REAL_VSN_STEPS, REAL_E2E_STEPS = 6000, 1500, 1200
+REAL_SMN_STEPS, REAL_VSN_STEPS, REAL_E2E_STEPS = 4000, 1500, 1200
 
 RECIPES: dict[str, Recipe] = {
     "paper": Recipe(
@@ -164,19 +164,19 @@ RECIPES: dict[str, Recipe] = {
             StageRecipe(name="tiny-e2e", stage="e2e", data="synth-driving", steps=750, batch_size=2,
                         optimizer=OptimizerRecipe(name="adam", lr=1e-4, milestones=(500,)),
                         num_scenes=600, vsn_from="tiny-vsn", smn_from="tiny-smn", grad_clip=10.0),
-            # Real-photo adaptation (``--real DIR``): the real pairs with SGBM proxy labels
-            # mixed with both synth sets, on 384x128 crops with strong photometric
-            # augmentation. Proxies alone beat proxies + Depth Hints + photometric
-            # reconstruction on the held-out Karlsruhe frames (README, "Real photos"); that
-            # variant is ``--proxy-filter depth-hints --photometric-weight 1``. The shipped
-            # run was stopped by the time budget at step 2979 (milestone stays at 2450).
-            # Matching first: tiny-smn-flying's 1000 steps left the SMN at D1 83 % on held-out
-            # flying objects (it had learned the driving world's layout, not to match), so
-            # the real chain starts with a long flying-objects stage on crops, from scratch.
+            # The real-photo chain (``--real DIR``). Matching first: tiny-smn-flying's 1000
+            # steps left the SMN at D1 83 % on held-out flying objects (it had learned the
+            # driving world's layout, not to match), so the chain starts with a long
+            # flying-objects stage on crops, from scratch.
             StageRecipe(name="tiny-smn-match", stage="smn", data="synth-flying", steps=MATCH_STEPS, batch_size=8,
                         optimizer=OptimizerRecipe(name="adam", lr=1e-3, milestones=(3500, 4500), warmup_steps=100),
                         num_scenes=1000, grad_clip=10.0, crop_wh=(384, 128), augment=0.5,
                         ckpt_every=250, log_every=20, real_chain=True),
+            # Then the real pairs (and their flip-and-swap copies) with SGBM proxy labels, mixed
+            # with both synth sets, on 384x128 crops with strong photometric augmentation.
+            # Proxies alone beat proxies + Depth Hints + photometric reconstruction on the
+            # held-out Karlsruhe frames (README, "Real photos"); that variant is
+            # ``--proxy-filter depth-hints --photometric-weight 1``.
             StageRecipe(name="tiny-real-smn", stage="smn", data="real-pairs", steps=REAL_SMN_STEPS, batch_size=6,
                         optimizer=OptimizerRecipe(name="adam", lr=3e-4, milestones=(int(REAL_SMN_STEPS * 0.8),),
                                                   warmup_steps=50),
