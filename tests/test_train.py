@@ -262,7 +262,7 @@ def test_paper_recipe_holds_the_papers_numbers():
     assert (smn.name, smn.lr, smn.betas) == ("adam", 1e-4, (0.9, 0.999))
     assert (e2e.name, e2e.lr, e2e.momentum, e2e.weight_decay) == ("sgd", 5e-5, 0.9, 5e-4)
     assert paper.stage("e2e").vsn_loss_weight == 0.01
-    assert [s.name for s in RECIPES["tiny"].stages] == ["tiny-vsn", "tiny-smn-flying", "tiny-smn", "tiny-e2e",
+    assert [s.name for s in RECIPES["tiny"].stages] == ["tiny-vsn", "tiny-smn-match", "tiny-smn", "tiny-e2e",
                                                         "tiny-real-smn", "tiny-real-vsn", "tiny-real-e2e"]
     assert {s.data for s in RECIPES["tiny"].stages[4:]} == {"real-pairs"}
 
@@ -273,7 +273,7 @@ def test_override_keeps_schedule_in_absolute_steps_and_validates():
     assert short.optimizer.milestones == s.optimizer.milestones and short.optimizer.lr == 1e-5
     assert short.steps == 5 and short.curriculum_steps == s.steps
     assert get_recipe("tiny").stage("smn", "synth-driving").name == "tiny-smn"
-    assert get_recipe("tiny").stage("smn", "kitti2015").name == "tiny-smn-flying"
+    assert get_recipe("tiny").stage("smn", "kitti2015").name == "tiny-smn-match"
     with pytest.raises(SVSError, match="--steps"):
         override(s, steps=0)
     with pytest.raises(SVSError, match="unknown --data"):
@@ -546,10 +546,10 @@ def test_cli_recipe_runs_all_stages_and_resume_skips_finished(tmp_path):
             "--num-scenes", "4", "--device", "cpu", "--no-progress"]
     r = _svs(*args, cwd=tmp_path, timeout=900)
     assert r.returncode == 0, r.stderr[-2000:]
-    names = ["tiny-vsn", "tiny-smn-flying", "tiny-smn", "tiny-e2e"]
+    names = ["tiny-vsn", "tiny-smn-match", "tiny-smn", "tiny-e2e"]
     infos = {n: json.loads((tmp_path / "r" / n / "config.json").read_text()) for n in names}
     assert [infos[n]["stage"] for n in names] == ["vsn", "smn", "smn", "e2e"]
-    assert infos["tiny-smn"]["smn_from"].endswith("tiny-smn-flying")
+    assert infos["tiny-smn"]["smn_from"].endswith("tiny-smn-match")
     assert infos["tiny-e2e"]["vsn_from"].endswith("tiny-vsn") and infos["tiny-e2e"]["smn_from"].endswith("tiny-smn")
     assert len(list((tmp_path / "r" / "synth-cache").rglob("*.npz"))) == 2 * (4 + 1)
     stamp = (tmp_path / "r" / "tiny-e2e" / "model.safetensors").stat().st_mtime_ns

@@ -66,15 +66,14 @@ def test_recipe_runs_real_stages_only_with_real_roots(tmp_path, monkeypatch):
     monkeypatch.setattr(stages_mod, "run_stage", fake_run_stage)
     monkeypatch.setattr(stages_mod.SynthSource, "prerender", lambda self, **kw: None)
     stages_mod.run_recipe("tiny", tmp_path / "a", num_scenes=2, progress=False)
-    assert [r[0] for r in ran] == ["tiny-vsn", "tiny-smn-flying", "tiny-smn", "tiny-e2e"]
+    assert [r[0] for r in ran] == ["tiny-vsn", "tiny-smn-match", "tiny-smn", "tiny-e2e"]
+    assert ran[2][2].endswith("tiny-smn-match")
     ran.clear()
     real = tmp_path / "pairs"
     stages_mod.run_recipe("tiny", tmp_path / "b", num_scenes=2, progress=False, real_roots=[real])
     names = [r[0] for r in ran]
-    # the matching stage (SVS-Synth flying objects) belongs to the real chain only
-    assert names[4:] == ["tiny-smn-match", "tiny-real-smn", "tiny-real-vsn", "tiny-real-e2e"]
-    match, real_smn, real_vsn, real_e2e = ran[4:]
-    assert match[1] == tmp_path / "b" / "synth-cache" and match[2] is None
+    assert names[4:] == ["tiny-real-smn", "tiny-real-vsn", "tiny-real-e2e"]
+    real_smn, real_vsn, real_e2e = ran[4:]
     assert real_smn[1] == [real] and real_smn[2].endswith("tiny-smn-match")
     assert real_vsn[3].endswith("tiny-e2e")
     assert real_e2e[2].endswith("tiny-real-smn") and real_e2e[3].endswith("tiny-real-vsn")

@@ -1,8 +1,9 @@
-"""Training hyper-parameters as frozen dataclasses, with two named recipes.
+"""Training hyper-parameters as frozen dataclasses, with named recipes.
 
 ``paper``: the authors' numbers (SPEC sections 2-4) where published; the rest is marked.
-``tiny``: what trains the ``tiny`` model preset on 2 CPU cores in about 40 minutes, all
-four stages, on pre-rendered SVS-Synth scenes. It uses Adam everywhere: a few thousand
+``tiny``: what trains the ``tiny`` model preset on 2 CPU cores in about 90 minutes, the
+four synth stages, on pre-rendered SVS-Synth scenes, plus three real-photo stages with
+``--real``. ``small``: the width probe (one stage). It uses Adam everywhere: a few thousand
 steps of SGD at the paper's learning rates barely move narrow, randomly initialised
 networks (no ImageNet VGG here), while Adam's per-parameter step size converges in that
 budget without per-layer tuning.
@@ -59,8 +60,6 @@ class StageRecipe:
         (only where the proxy rebuilds the left view better than the prediction).
     flip_swap: ``real-pairs`` stages: also train on each real pair mirrored with its views
         swapped (the right view as a left view, with its own proxy labels).
-    real_chain: a stage of the real-photo chain only: ``svs train recipe`` runs it only
-        with ``--real``, even when its data is SVS-Synth.
     """
 
     name: str
@@ -90,7 +89,6 @@ class StageRecipe:
     smoothness_weight: float = 0.0
     proxy_filter: str = "none"
     flip_swap: bool = False
-    real_chain: bool = False
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -144,9 +142,10 @@ RECIPES: dict[str, Recipe] = {
                         ckpt_every=5000, sample_every=2000),
         ),
     ),
-    # Step counts from a timing probe on 2 cores (20 steps per stage, see the report):
-    # VSN 0.52 s/step at batch 8, SMN 0.48 s/step at batch 4, e2e 0.43 s/step at batch 2,
-    # SVS-Synth ~0.5 s per 640x192 scene -> ~4.5 min of rendering + ~29 min of training.
+    # Step counts from timing probes on 2 cores: VSN 0.52 s/step at batch 8, SMN 0.48 s/step
+    # at batch 4, e2e 0.43 s/step at batch 2, the matching stage 0.73 s/step at batch 8 on
+    # one core; SVS-Synth ~0.3 s per 640x192 scene -> ~8 min of rendering + ~80 min of
+    # training (the matching stage alone ~60).
     "tiny": Recipe(
         preset="tiny",
         stages=(
@@ -155,25 +154,24 @@ RECIPES: dict[str, Recipe] = {
                         num_scenes=600, grad_clip=10.0),
             # The e2e pyramid weights from step 0: DispNet's curriculum would leave the
             # full-resolution level (the output) untrained for most of a 1000-step run.
-            StageRecipe(name="tiny-smn-flying", stage="smn", data="synth-flying", steps=1000, batch_size=4,
-                        optimizer=OptimizerRecipe(name="adam", lr=1e-3, milestones=(700,), warmup_steps=50),
-                        num_scenes=400, grad_clip=10.0),
-            StageRecipe(name="tiny-smn", stage="smn", data="synth-driving", steps=600, batch_size=4,
-                        optimizer=OptimizerRecipe(name="adam", lr=5e-4, milestones=(400,)),
-                        num_scenes=600, smn_from="tiny-smn-flying", grad_clip=10.0),
-            StageRecipe(name="tiny-e2e", stage="e2e", data="synth-driving", steps=750, batch_size=2,
-                        optimizer=OptimizerRecipe(name="adam", lr=1e-4, milestones=(500,)),
-                        num_scenes=600, vsn_from="tiny-vsn", smn_from="tiny-smn", grad_clip=10.0),
-            # The real-photo chain (``--real DIR``). Matching first: tiny-smn-flying's 1000
-            # steps left the SMN at D1 83 % on held-out flying objects (it had learned the
-            # driving world's layout, not to match), so the chain starts with a long
-            # flying-objects stage on crops, from scratch.
+            # Matching first, on flying objects where appearance is no cue: the earlier
+            # 1000-step flying stage (full frames, batch 4) left the SMN at D1 83 % on held-out
+            # flying scenes, having learned the driving world's layout rather than matching.
+            # 5000 steps on 384x128 crops bring it to 42.8 %, and the driving stage after it
+            # from 29.0 % to 15.5 % (held-out, true right view).
             StageRecipe(name="tiny-smn-match", stage="smn", data="synth-flying", steps=MATCH_STEPS, batch_size=8,
                         optimizer=OptimizerRecipe(name="adam", lr=1e-3, milestones=(3500, 4500), warmup_steps=100),
                         num_scenes=1000, grad_clip=10.0, crop_wh=(384, 128), augment=0.5,
-                        ckpt_every=250, log_every=20, real_chain=True),
-            # Then the real pairs (and their flip-and-swap copies) with SGBM proxy labels, mixed
-            # with both synth sets, on 384x128 crops with strong photometric augmentation.
+                        ckpt_every=250, log_every=20),
+            StageRecipe(name="tiny-smn", stage="smn", data="synth-driving", steps=600, batch_size=4,
+                        optimizer=OptimizerRecipe(name="adam", lr=5e-4, milestones=(400,)),
+                        num_scenes=600, smn_from="tiny-smn-match", grad_clip=10.0),
+            StageRecipe(name="tiny-e2e", stage="e2e", data="synth-driving", steps=750, batch_size=2,
+                        optimizer=OptimizerRecipe(name="adam", lr=1e-4, milestones=(500,)),
+                        num_scenes=600, vsn_from="tiny-vsn", smn_from="tiny-smn", grad_clip=10.0),
+            # The real-photo chain (``--real DIR``): the real pairs (and their flip-and-swap
+            # copies) with SGBM proxy labels, mixed with both synth sets, on 384x128 crops with
+            # strong photometric augmentation, from the matching stage.
             # Proxies alone beat proxies + Depth Hints + photometric reconstruction on the
             # held-out Karlsruhe frames (README, "Real photos"); that variant is
             # ``--proxy-filter depth-hints --photometric-weight 1``.

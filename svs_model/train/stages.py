@@ -340,7 +340,7 @@ def run_recipe(preset: str, out_dir: Path, root: Path | None = None, seed: int =
     ensure_writable_dir(out_dir)
     info = init_distributed(device)
     stages = [override(s, steps=steps, batch_size=batch_size, lr=lr) for s in recipe.stages
-              if not (s.data == "real-pairs" or s.real_chain) or real_roots]
+              if s.data != "real-pairs" or real_roots]
     if num_scenes is not None:
         stages = [replace(s, num_scenes=num_scenes, mix=tuple((d, min(n, num_scenes)) for d, n in s.mix))
                   for s in stages]
