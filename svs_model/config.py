@@ -90,6 +90,9 @@ class SVSConfig:
             raise SVSError(f"model config is malformed ({e})") from None
 
 
+_TINY_VSN = VSNConfig(width=320, height=96, num_disparities=33, vgg_channels=(8, 16, 32, 48, 64),
+                      branch_channels=12, top="conv", fc_channels=0)
+
 PRESETS: dict[str, SVSConfig] = {
     # SPEC sections 2-3: 640x192 VSN with the fc top, D = 65; 1280x384 DispFullNet.
     "paper": SVSConfig(preset="paper"),
@@ -100,8 +103,7 @@ PRESETS: dict[str, SVSConfig] = {
     # that covers the VSN's range (16 px at 1/4 of 640) with margin.
     "tiny": SVSConfig(
         preset="tiny",
-        vsn=VSNConfig(width=320, height=96, num_disparities=33, vgg_channels=(8, 16, 32, 48, 64),
-                      branch_channels=12, top="conv", fc_channels=0),
+        vsn=_TINY_VSN,
         smn=SMNConfig(encoder_channels=(8, 16, 32, 48, 64, 96), redir_channels=8,
                       decoder_channels=(48, 32, 24, 16, 8, 4), max_displacement=20),
     ),
@@ -109,8 +111,7 @@ PRESETS: dict[str, SVSConfig] = {
     # SMN's FLOPs, 1.9 M parameters). Trained only to measure whether width limits matching.
     "small": SVSConfig(
         preset="small",
-        vsn=VSNConfig(width=320, height=96, num_disparities=33, vgg_channels=(8, 16, 32, 48, 64),
-                      branch_channels=12, top="conv", fc_channels=0),
+        vsn=_TINY_VSN,
         smn=SMNConfig(encoder_channels=(16, 32, 64, 96, 128, 192), redir_channels=16,
                       decoder_channels=(96, 64, 48, 32, 16, 8), max_displacement=20),
     ),

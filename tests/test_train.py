@@ -715,3 +715,17 @@ def test_cli_train_ctrl_c_saves_and_resume_equals_straight_run(tmp_path):
     a = load_file(str(tmp_path / "a" / "tiny-smn" / "model.safetensors"))
     b = load_file(str(tmp_path / "b" / "tiny-smn" / "model.safetensors"))
     assert max((a[k] - b[k]).abs().max().item() for k in a) <= 1e-6  # as the resume test above
+
+
+def test_small_width_probe_preset_and_recipe():
+    from svs_model.config import get_preset
+    from svs_model.networks.svsnet import SVSNet
+
+    small, tiny = get_preset("small"), get_preset("tiny")
+    assert small.vsn == tiny.vsn  # only the SMN differs: twice tiny's channels
+    assert small.smn.encoder_channels == tuple(2 * c for c in tiny.smn.encoder_channels)
+    assert small.smn.decoder_channels == tuple(2 * c for c in tiny.smn.decoder_channels)
+    assert 1.8e6 < sum(p.numel() for p in SVSNet(small).smn.parameters()) < 2.1e6
+    probe, match = get_recipe("small").stage("small-smn-match"), get_recipe("tiny").stage("tiny-smn-match")
+    assert probe.steps == match.steps // 2 and probe.crop_wh == match.crop_wh and probe.data == match.data
+    assert probe.optimizer.milestones == tuple(m // 2 for m in match.optimizer.milestones)
