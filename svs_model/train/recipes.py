@@ -236,8 +236,9 @@ def override(stage: StageRecipe, steps: int | None = None, batch_size: int | Non
 
 
 def _width_probe() -> Recipe:
-    """``small``: tiny's matching stage on the twice-as-wide SMN, for the same wall time
-    (a ``small`` step takes ~2.1x a tiny one on one core: 1.12 s against 0.54 s at batch 8)."""
+    """``small``: tiny's matching stage on the twice-as-wide SMN in half the steps, about
+    the same wall time (a probe put a ``small`` step at 2.1x a tiny one on one core; in the
+    shipped runs it was 1.7x: 1.26 s against 0.73 s at batch 8)."""
     match = RECIPES["tiny"].stage("tiny-smn-match")
     steps = MATCH_STEPS // 2
     opt = replace(match.optimizer, milestones=tuple(m // 2 for m in match.optimizer.milestones), warmup_steps=50)

@@ -118,7 +118,7 @@ def label_mask(recipe: StageRecipe, batch: dict, left: torch.Tensor, right: torc
 
 def make_smn_step(recipe: StageRecipe, sparse: bool):
     def smn_step(net: nn.Module, batch: dict, step: int) -> tuple[torch.Tensor, dict]:
-        pyramid = [p.float() for p in net(batch["left"], batch["right"])]  # bf16 under --amp on the CPU
+        pyramid = net(batch["left"], batch["right"])  # float32 levels, also under --amp (DispFullNet)
         weights = level_weights(len(pyramid), recipe.loss_schedule, _progress(recipe, step))
         valid = label_mask(recipe, batch, batch["left"], batch["right"], pyramid[-1])
         loss, per_level = multiscale_disparity_loss(pyramid, batch["disparity"], valid,
