@@ -132,6 +132,40 @@ def test_e2e_augment_scales_disparity_no_flip(rng):
     assert 0.5 * 1.05 - 1e-3 <= tiny.meta["scale"] <= 0.5 * 1.3 + 1e-3
 
 
+@pytest.mark.parametrize("augment", ["vsn", "e2e"])
+def test_crop_jitter_moves_the_window_and_keeps_geometry(rng, augment):
+    s = synthetic_pair(rng)
+    fn, hi = (vsn_augment, 1.1) if augment == "vsn" else (e2e_augment, 1.3)
+    out_wh = (320, 96) if augment == "vsn" else (640, 192)
+    base = (1 / 1.9) * (1242 / 640) * 320 / 1242 if augment == "vsn" else 0.5
+    tops, scales = set(), []
+    for seed in range(12):
+        kw = {"flip_prob": 0.0} if augment == "vsn" else {}
+        out = fn(s, np.random.default_rng(seed), out_wh=out_wh, crop_jitter=0.5, **kw)
+        scale = out.meta["scale"]
+        scales.append(scale / base)
+        left, top, w, h = out.meta["crop_xywh"]
+        tops.add(top)
+        new_w, new_h = round(1242 * scale), round(375 * scale)
+        assert 0 <= left <= new_w - w and 0 <= top <= new_h - h
+        np.testing.assert_allclose(out.disparity_px[out.valid], DISP * scale, rtol=1e-6)
+        assert_warp_holds(out, out.disparity_px, out.valid)
+        ref = s.camera.resized(new_w, new_w * 375 / 1242)  # the camera follows the window
+        assert out.camera.fx == pytest.approx(ref.fx, rel=1e-3)
+        assert out.camera.cx == pytest.approx(ref.cx - left, abs=0.5)
+        assert out.camera.cy == pytest.approx(ref.cy - top, abs=1.0)
+    assert len(tops) > 3  # the window is not centred any more
+    assert max(scales) > hi + 0.05 and max(scales) <= hi + 0.5 + 1e-2
+    # without jitter the same seed gives the same draws as before (centred crop)
+    kw = {"flip_prob": 0.0} if augment == "vsn" else {}
+    plain = fn(s, np.random.default_rng(0), out_wh=out_wh, **kw)
+    zero = fn(s, np.random.default_rng(0), out_wh=out_wh, crop_jitter=0.0, **kw)
+    np.testing.assert_array_equal(plain.left, zero.left)
+    left, top, w, h = plain.meta["crop_xywh"]
+    new_w, new_h = round(1242 * plain.meta["scale"]), round(375 * plain.meta["scale"])
+    assert (left, top) == ((new_w - w) // 2, (new_h - h) // 2)
+
+
 @pytest.mark.parametrize("augment", ["vsn_down", "e2e_up"])
 def test_sparse_gt_stays_sparse(rng, augment):
     s = synthetic_pair(rng, sparse=0.05)

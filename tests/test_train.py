@@ -286,6 +286,9 @@ def test_override_keeps_schedule_in_absolute_steps_and_validates():
     assert override(paper_vsn, optimizer="adam").optimizer.lr == paper_vsn.optimizer.lr
     with pytest.raises(SVSError, match="unknown --optimizer"):
         override(s, optimizer="lbfgs")
+    assert override(s, crop_jitter=0.5).crop_jitter == 0.5 and override(s).crop_jitter == s.crop_jitter
+    with pytest.raises(SVSError, match="--crop-jitter"):
+        override(s, crop_jitter=-0.1)
 
 
 # ----------------------------------------------------------------------------- datasets

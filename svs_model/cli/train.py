@@ -24,6 +24,7 @@ def train(
     real: Annotated[list[Path] | None, typer.Option("--real", help="recipe: folders of real rectified pairs; adds the real-photo stages (tiny-real-smn, tiny-real-vsn, tiny-real-e2e)")] = None,
     photometric_weight: Annotated[float | None, typer.Option("--photometric-weight", help="weight of the self-supervised photometric reconstruction term (default: the recipe's)")] = None,
     proxy_filter: Annotated[str | None, typer.Option("--proxy-filter", help="real-pairs: none or depth-hints (keep an SGBM proxy label only where it rebuilds the left view better than the prediction)")] = None,
+    crop_jitter: Annotated[float | None, typer.Option("--crop-jitter", help="vsn / e2e: widen the resize range by this and crop anywhere in the frame, so a rig's horizon row is not learned as a depth cue (default: the recipe's)")] = None,
     gt_depth: Annotated[str, typer.Option("--gt-depth", help="kitti-raw / kitti2015: LiDAR depth axis, velo-x (the authors', default) or cam-z")] = "velo-x",
     synth_cache: Annotated[Path | None, typer.Option("--synth-cache", help="real-pairs: SVS-Synth scene cache of the synthetic mix (default OUT/synth-cache)")] = None,
     steps: Annotated[int | None, typer.Option("--steps", help="optimiser steps (default: the recipe's)")] = None,
@@ -104,7 +105,7 @@ def train(
     chosen = recipe.stage(recipe_stage or stage, data)
     stage_recipe = override(chosen, steps=steps, batch_size=batch_size, lr=lr, data=data,
                             optimizer=optimizer, photometric_weight=photometric_weight,
-                            proxy_filter=proxy_filter)
+                            proxy_filter=proxy_filter, crop_jitter=crop_jitter)
     if num_scenes is not None:
         stage_recipe = replace(stage_recipe, num_scenes=num_scenes)
     if ckpt_every is not None:

@@ -113,12 +113,15 @@ def scale_colour(sample: StereoSample, factor: float) -> StereoSample:
                    meta={**sample.meta, "colour_factor": float(factor)})
 
 
-def scale_and_center_crop(sample: StereoSample, scale: float, out_wh: tuple[int, int]) -> StereoSample:
-    """Resize by ``scale`` (raised if needed so the crop fits), then centre-crop ``out_wh``."""
+def scale_and_center_crop(sample: StereoSample, scale: float, out_wh: tuple[int, int],
+                          rng: np.random.Generator | None = None) -> StereoSample:
+    """Resize by ``scale`` (raised if needed so the crop fits), then crop ``out_wh``: centred,
+    or anywhere in the frame when ``rng`` is given."""
     w, h = sample.size_wh
     scale = max(scale, out_wh[0] / w, out_wh[1] / h)
     new_w, new_h = max(out_wh[0], round(w * scale)), max(out_wh[1], round(h * scale))
-    out = center_crop(resize_sample(sample, new_w, new_h), *out_wh)
+    resized = resize_sample(sample, new_w, new_h)
+    out = center_crop(resized, *out_wh) if rng is None else random_crop(resized, rng, *out_wh)
     out.meta["scale"] = new_w / w
     return out
 
@@ -126,18 +129,21 @@ def scale_and_center_crop(sample: StereoSample, scale: float, out_wh: tuple[int,
 def vsn_augment(sample: StereoSample, rng: np.random.Generator,
                 out_wh: tuple[int, int] = PAPER_VSN_WH,
                 scale_range: tuple[float, float] = (1.0, 1.1), base_scale: float | None = None,
-                flip_prob: float = 0.5, colour_range: tuple[float, float] = (0.8, 1.2)) -> StereoSample:
+                flip_prob: float = 0.5, colour_range: tuple[float, float] = (0.8, 1.2),
+                crop_jitter: float = 0.0) -> StereoSample:
     """VSN training augmentation (SPEC section 2): resize by s * base_scale, s ~ U[scale_range],
     centre crop ``out_wh``; with ``flip_prob`` flip + swap views (GT dropped); both views
     times one factor ~ U[colour_range].
 
     base_scale: None -> (out_w / 640) / 1.9, the paper's 1/1.9 at 640 wide.
+    crop_jitter: > 0 widens the scale range to [lo, hi + crop_jitter] and places the crop
+        anywhere in the frame, so a rig's horizon row stops being a depth cue (not in SPEC).
     """
     base = (out_wh[0] / PAPER_VSN_WH[0]) * PAPER_VSN_BASE_SCALE if base_scale is None else base_scale
-    s = float(rng.uniform(*scale_range))
+    s = float(rng.uniform(scale_range[0], scale_range[1] + crop_jitter))
     flip = bool(rng.random() < flip_prob)
     colour = float(rng.uniform(*colour_range))
-    out = scale_and_center_crop(sample, s * base, out_wh)
+    out = scale_and_center_crop(sample, s * base, out_wh, rng if crop_jitter > 0 else None)
     if flip:
         out = flip_swap(out)
     return scale_colour(out, colour)
@@ -146,16 +152,18 @@ def vsn_augment(sample: StereoSample, rng: np.random.Generator,
 def e2e_augment(sample: StereoSample, rng: np.random.Generator,
                 out_wh: tuple[int, int] = PAPER_E2E_WH,
                 scale_range: tuple[float, float] = (1.05, 1.3), base_scale: float | None = None,
-                colour_range: tuple[float, float] = (0.8, 1.2)) -> StereoSample:
+                colour_range: tuple[float, float] = (0.8, 1.2), crop_jitter: float = 0.0) -> StereoSample:
     """End-to-end augmentation (SPEC section 4): resize by s * base_scale, s ~ U[scale_range]
     (disparity times the same factor), centre crop ``out_wh``, colour x U[colour_range], no flip.
 
     base_scale: None -> out_w / 1280 (1 for the paper's 1280x384, 0.5 for the tiny 640x192).
+    crop_jitter: as in ``vsn_augment`` (wider scale range, crop anywhere; not in SPEC).
     """
     base = out_wh[0] / PAPER_E2E_WH[0] if base_scale is None else base_scale
-    s = float(rng.uniform(*scale_range))
+    s = float(rng.uniform(scale_range[0], scale_range[1] + crop_jitter))
     colour = float(rng.uniform(*colour_range))
-    return scale_colour(scale_and_center_crop(sample, s * base, out_wh), colour)
+    out = scale_and_center_crop(sample, s * base, out_wh, rng if crop_jitter > 0 else None)
+    return scale_colour(out, colour)
 
 
 def smn_augment(sample: StereoSample, rng: np.random.Generator,

@@ -384,8 +384,8 @@ def stereo_sample(source, key: Key, what: str) -> tuple[StereoSample, np.random.
 class VSNTrainSet(Dataset):
     """VSN stage: {"left", "right"} (3, h, w) float in [0, 1] at the VSN size (SPEC 2 augmentation)."""
 
-    def __init__(self, source, vsn_wh: tuple[int, int]):
-        self.source, self.vsn_wh = source, tuple(vsn_wh)
+    def __init__(self, source, vsn_wh: tuple[int, int], crop_jitter: float = 0.0):
+        self.source, self.vsn_wh, self.crop_jitter = source, tuple(vsn_wh), crop_jitter
 
     def __len__(self) -> int:
         return len(self.source)
@@ -395,7 +395,8 @@ class VSNTrainSet(Dataset):
         if rng is None:
             s = resize_sample(s, *self.vsn_wh)
         else:
-            s = vsn_augment(s, rng, out_wh=self.vsn_wh, base_scale=_vsn_base_scale(s.size_wh[0], self.vsn_wh[0]))
+            s = vsn_augment(s, rng, out_wh=self.vsn_wh, base_scale=_vsn_base_scale(s.size_wh[0], self.vsn_wh[0]),
+                            crop_jitter=self.crop_jitter)
         return {"left": image_tensor(s.left), "right": image_tensor(s.right)}
 
 
@@ -441,8 +442,9 @@ class E2ETrainSet(Dataset):
     VSN loss target), disparity (1, H, W) px of the SMN input, valid (1, H, W) bool.
     """
 
-    def __init__(self, source, vsn_wh: tuple[int, int], smn_wh: tuple[int, int]):
+    def __init__(self, source, vsn_wh: tuple[int, int], smn_wh: tuple[int, int], crop_jitter: float = 0.0):
         self.source, self.vsn_wh, self.smn_wh = source, tuple(vsn_wh), tuple(smn_wh)
+        self.crop_jitter = crop_jitter
 
     def __len__(self) -> int:
         return len(self.source)
@@ -452,7 +454,8 @@ class E2ETrainSet(Dataset):
         if rng is None:
             s = resize_sample(s, *self.smn_wh)
         else:
-            s = e2e_augment(s, rng, out_wh=self.smn_wh, base_scale=_e2e_base_scale(s.size_wh[0], self.smn_wh[0]))
+            s = e2e_augment(s, rng, out_wh=self.smn_wh, base_scale=_e2e_base_scale(s.size_wh[0], self.smn_wh[0]),
+                            crop_jitter=self.crop_jitter)
         small = resize_sample(replace(s, disparity_px=None, valid=None, depth_m=None, noc_mask=None,
                                       obj_map=None), *self.vsn_wh)
         disp, valid = disparity_tensors(s)
@@ -462,11 +465,12 @@ class E2ETrainSet(Dataset):
 
 
 def stage_dataset(stage: str, source, vsn_wh: tuple[int, int], smn_wh: tuple[int, int], data: str,
-                  crop_wh: tuple[int, int] | None = None, photometric: float = 0.0) -> Dataset:
+                  crop_wh: tuple[int, int] | None = None, photometric: float = 0.0,
+                  crop_jitter: float = 0.0) -> Dataset:
     if stage == "vsn":
-        return VSNTrainSet(source, vsn_wh)
+        return VSNTrainSet(source, vsn_wh, crop_jitter)
     if stage == "smn":
         return SMNTrainSet(source, smn_wh, fit=data != "sceneflow", crop_wh=crop_wh, photometric=photometric)
     if stage == "e2e":
-        return E2ETrainSet(source, vsn_wh, smn_wh)
+        return E2ETrainSet(source, vsn_wh, smn_wh, crop_jitter)
     raise SVSError(f"unknown stage {stage!r}; choose vsn, smn or e2e")

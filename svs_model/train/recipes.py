@@ -60,6 +60,8 @@ class StageRecipe:
         (only where the proxy rebuilds the left view better than the prediction).
     flip_swap: ``real-pairs`` stages: also train on each real pair mirrored with its views
         swapped (the right view as a left view, with its own proxy labels).
+    crop_jitter: vsn / e2e stages: widen the resize range by this and crop anywhere in the
+        frame (not only the centre), so one rig's horizon row is not learned as a depth cue.
     """
 
     name: str
@@ -89,6 +91,7 @@ class StageRecipe:
     smoothness_weight: float = 0.0
     proxy_filter: str = "none"
     flip_swap: bool = False
+    crop_jitter: float = 0.0
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -205,7 +208,8 @@ OPTIMIZERS = ("sgd", "adam")
 
 def override(stage: StageRecipe, steps: int | None = None, batch_size: int | None = None,
              lr: float | None = None, data: str | None = None, optimizer: str | None = None,
-             photometric_weight: float | None = None, proxy_filter: str | None = None) -> StageRecipe:
+             photometric_weight: float | None = None, proxy_filter: str | None = None,
+             crop_jitter: float | None = None) -> StageRecipe:
     """The stage with the CLI's overrides applied (None keeps the recipe's value). A new
     ``optimizer`` keeps the schedule (milestones, warm-up) and the weight decay."""
     if steps is not None and steps < 1:
@@ -222,6 +226,10 @@ def override(stage: StageRecipe, steps: int | None = None, batch_size: int | Non
         raise SVSError(f"--photometric-weight must be >= 0, got {photometric_weight}")
     if proxy_filter is not None and proxy_filter not in PROXY_FILTERS:
         raise SVSError(f"unknown --proxy-filter {proxy_filter!r}; choose one of {', '.join(PROXY_FILTERS)}")
+    if crop_jitter is not None and not 0 <= crop_jitter <= 2:
+        raise SVSError(f"--crop-jitter must be in [0, 2], got {crop_jitter}")
+    if crop_jitter is not None:
+        stage = replace(stage, crop_jitter=crop_jitter)
     if photometric_weight is not None:
         stage = replace(stage, photometric_weight=photometric_weight)
     if proxy_filter is not None:

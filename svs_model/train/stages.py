@@ -271,7 +271,7 @@ def run_stage(run: StageRun, info: DistInfo | None = None) -> Path:
         train_source, val_source, held_out = open_val_source(r.data, source, run.root, render_wh, r.val_scenes)
     sparse = r.data in SPARSE_DATA
     train_set = stage_dataset(r.stage, train_source, cfg.vsn_size_wh, cfg.smn_size_wh, r.data,
-                              crop_wh=r.crop_wh, photometric=r.augment)
+                              crop_wh=r.crop_wh, photometric=r.augment, crop_jitter=r.crop_jitter)
     val_set = stage_dataset(r.stage, val_source, cfg.vsn_size_wh, cfg.smn_size_wh, r.data)
     step_fn = {"vsn": lambda: vsn_step, "smn": lambda: make_smn_step(r, sparse),
                "e2e": lambda: make_e2e_step(r, sparse)}[r.stage]()
