@@ -123,3 +123,19 @@ def test_flip_swap_source_mirrors_and_swaps_each_pair(tmp_path):
     assert s4.valid.mean() > 0.2 and (s4.disparity_px[s4.valid] > 0).all()
     assert not np.array_equal(s0.disparity_px, s4.disparity_px)
     assert len(list((tmp_path / "cache").glob("*.npz"))) == 2
+
+
+def test_heldout_scores_take_each_part_from_its_checkpoint(tmp_path, capsys):
+    from svs_model.eval.heldout import heldout_scores, main
+
+    root = _pair_folder(tmp_path / "pairs", n=3)
+    cache = tmp_path / "proxy-cache"
+    a = heldout_scores("tiny-e2e", "tiny-e2e", [root], cache)
+    b = heldout_scores("tiny-vsn", "tiny-e2e", [root], cache)
+    assert a["n_pairs"] == b["n_pairs"] == 3
+    assert a["stereo_d1_pct"] == b["stereo_d1_pct"]  # the stereo score depends on the SMN only
+    assert a["vsn_psnr_db"] != b["vsn_psnr_db"] and a["mono_d1_pct"] != b["mono_d1_pct"]
+    assert 0 <= a["mono_d1_pct"] <= 100 and 5 < a["vsn_psnr_db"] < 60
+    assert main(["--vsn", "tiny-e2e", "--smn", "tiny-e2e", "--root", str(tmp_path / "none"),
+                 "--proxy-cache", str(cache)]) == 2
+    assert capsys.readouterr().err.startswith("error: ")
