@@ -289,6 +289,9 @@ def test_override_keeps_schedule_in_absolute_steps_and_validates():
     assert override(s, crop_jitter=0.5).crop_jitter == 0.5 and override(s).crop_jitter == s.crop_jitter
     with pytest.raises(SVSError, match="--crop-jitter"):
         override(s, crop_jitter=-0.1)
+    assert override(s, real_repeat=2).real_repeat == 2
+    with pytest.raises(SVSError, match="--real-repeat"):
+        override(s, real_repeat=0)
 
 
 # ----------------------------------------------------------------------------- datasets

@@ -209,7 +209,7 @@ OPTIMIZERS = ("sgd", "adam")
 def override(stage: StageRecipe, steps: int | None = None, batch_size: int | None = None,
              lr: float | None = None, data: str | None = None, optimizer: str | None = None,
              photometric_weight: float | None = None, proxy_filter: str | None = None,
-             crop_jitter: float | None = None) -> StageRecipe:
+             crop_jitter: float | None = None, real_repeat: int | None = None) -> StageRecipe:
     """The stage with the CLI's overrides applied (None keeps the recipe's value). A new
     ``optimizer`` keeps the schedule (milestones, warm-up) and the weight decay."""
     if steps is not None and steps < 1:
@@ -230,6 +230,10 @@ def override(stage: StageRecipe, steps: int | None = None, batch_size: int | Non
         raise SVSError(f"--crop-jitter must be in [0, 2], got {crop_jitter}")
     if crop_jitter is not None:
         stage = replace(stage, crop_jitter=crop_jitter)
+    if real_repeat is not None and real_repeat < 1:
+        raise SVSError(f"--real-repeat must be >= 1, got {real_repeat}")
+    if real_repeat is not None:
+        stage = replace(stage, real_repeat=real_repeat)
     if photometric_weight is not None:
         stage = replace(stage, photometric_weight=photometric_weight)
     if proxy_filter is not None:
