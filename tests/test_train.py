@@ -290,6 +290,7 @@ def test_override_keeps_schedule_in_absolute_steps_and_validates():
     with pytest.raises(SVSError, match="--crop-jitter"):
         override(s, crop_jitter=-0.1)
     assert override(s, real_repeat=2).real_repeat == 2
+    assert override(s, sequence_balance=True).sequence_balance and not override(s).sequence_balance
     with pytest.raises(SVSError, match="--real-repeat"):
         override(s, real_repeat=0)
 

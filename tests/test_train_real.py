@@ -139,3 +139,33 @@ def test_heldout_scores_take_each_part_from_its_checkpoint(tmp_path, capsys):
     assert main(["--vsn", "tiny-e2e", "--smn", "tiny-e2e", "--root", str(tmp_path / "none"),
                  "--proxy-cache", str(cache)]) == 2
     assert capsys.readouterr().err.startswith("error: ")
+
+
+def test_sqrt_balanced_indices_resample_small_sequences():
+    from svs_model.train.datasets import sqrt_balanced_indices
+
+    groups = ["drive"] * 16 + ["rig_b"] * 4 + ["single"]
+    idx = sqrt_balanced_indices(groups)
+    counts = {g: sum(groups[i] == g for i in idx) for g in set(groups)}
+    assert counts == {"drive": 16, "rig_b": 4 * 2, "single": 4}  # sqrt(16/4) = 2, sqrt(16/1) = 4
+    assert sorted(set(idx)) == list(range(len(groups)))  # every pair stays in
+    assert sqrt_balanced_indices(["a", "a"]) == [0, 1] and sqrt_balanced_indices([]) == []
+
+
+def test_real_pairs_balance_keeps_ids_and_sequences(tmp_path):
+    from svs_model.train.datasets import open_real_pairs
+
+    root = _pair_folder(tmp_path / "pairs", n=4)
+    single = tmp_path / "single"
+    single.mkdir()
+    import shutil
+
+    shutil.copy(root / "drive" / "images" / "I1_000000.png", single / "left.png")
+    shutil.copy(root / "drive" / "images" / "I2_000000.png", single / "right.png")
+    plain = open_real_pairs([root, single], "all", False, None)
+    assert len(plain.sequences) == len(plain) == 5 and len(set(plain.sequences)) == 2
+    balanced = open_real_pairs([root, single], "all", False, None, balance=True)
+    assert len(balanced) == 4 + 2  # the single pair twice: round(sqrt(4 / 1))
+    single_ids = [i for i, s in zip(plain.ids, plain.sequences, strict=True) if s.startswith("single")]
+    assert balanced.ids.count(single_ids[0]) == 2
+    np.testing.assert_array_equal(balanced[5].left, balanced[4].left)

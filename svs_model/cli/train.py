@@ -26,6 +26,7 @@ def train(
     proxy_filter: Annotated[str | None, typer.Option("--proxy-filter", help="real-pairs: none or depth-hints (keep an SGBM proxy label only where it rebuilds the left view better than the prediction)")] = None,
     crop_jitter: Annotated[float | None, typer.Option("--crop-jitter", help="vsn / e2e: widen the resize range by this and crop anywhere in the frame, so a rig's horizon row is not learned as a depth cue (default: the recipe's)")] = None,
     real_repeat: Annotated[int | None, typer.Option("--real-repeat", help="real-pairs: how many times the real training pairs are listed beside the synthetic mix (default: the recipe's)")] = None,
+    sequence_balance: Annotated[bool | None, typer.Option("--sequence-balance/--no-sequence-balance", help="real-pairs: resample the real sequences by the square root of their size ratio, so one long drive does not drown the other rigs (default: the recipe's)")] = None,
     gt_depth: Annotated[str, typer.Option("--gt-depth", help="kitti-raw / kitti2015: LiDAR depth axis, velo-x (the authors', default) or cam-z")] = "velo-x",
     synth_cache: Annotated[Path | None, typer.Option("--synth-cache", help="real-pairs: SVS-Synth scene cache of the synthetic mix (default OUT/synth-cache)")] = None,
     steps: Annotated[int | None, typer.Option("--steps", help="optimiser steps (default: the recipe's)")] = None,
@@ -107,7 +108,7 @@ def train(
     stage_recipe = override(chosen, steps=steps, batch_size=batch_size, lr=lr, data=data,
                             optimizer=optimizer, photometric_weight=photometric_weight,
                             proxy_filter=proxy_filter, crop_jitter=crop_jitter,
-                            real_repeat=real_repeat)
+                            real_repeat=real_repeat, sequence_balance=sequence_balance)
     if num_scenes is not None:
         stage_recipe = replace(stage_recipe, num_scenes=num_scenes)
     if ckpt_every is not None:

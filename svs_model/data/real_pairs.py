@@ -130,11 +130,14 @@ class RealPairsDataset:
             for p in discover_pairs(root):
                 by_seq.setdefault(f"{Path(root).name}/{p.sequence}", []).append(p)
         self.pairs: list[PairPaths] = []
+        self.sequences: list[str] = []  # "<root name>/<sequence>" of each pair
         for seq in sorted(by_seq):
             frames = by_seq[seq]
             n_val = int(round(len(frames) * val_fraction)) if len(frames) >= min_val_sequence else 0
             cut = len(frames) - n_val
-            self.pairs += {"all": frames, "train": frames[:cut], "val": frames[cut:]}[split]
+            chosen = {"all": frames, "train": frames[:cut], "val": frames[cut:]}[split]
+            self.pairs += chosen
+            self.sequences += [seq] * len(chosen)
         if not self.pairs:
             raise SVSError(f"real pairs: the {split!r} split of {', '.join(map(str, roots))} is empty")
         self.ids = [f"{p.sequence}/{p.left.stem}" for p in self.pairs]

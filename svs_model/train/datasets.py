@@ -290,12 +290,27 @@ class FlipSwapSource:
         return self.source[index] if index < n else flip_swap(self.source[index - n])
 
 
-def open_real_pairs(root, split: str, labels: bool, cache_dir: Path | None, flip: bool = False):
+def sqrt_balanced_indices(groups: Sequence[str]) -> list[int]:
+    """Indices 0..n-1, those of group g listed round(sqrt(n_max / n_g)) times, where n_g is
+    the group's size and n_max the largest group's: square-root resampling, so that one long
+    sequence does not drown the few pairs of other rigs, nor do single pairs dominate."""
+    sizes: dict[str, int] = {}
+    for g in groups:
+        sizes[g] = sizes.get(g, 0) + 1
+    n_max = max(sizes.values(), default=0)
+    return [i for i, g in enumerate(groups) for _ in range(max(1, round((n_max / sizes[g]) ** 0.5)))]
+
+
+def open_real_pairs(root, split: str, labels: bool, cache_dir: Path | None, flip: bool = False,
+                    balance: bool = False):
     """Real rectified pairs (train / val frame ranges), with SGBM proxy labels when
-    ``labels`` (the SMN and e2e stages); ``flip`` adds each pair's flip-and-swap copy."""
+    ``labels`` (the SMN and e2e stages); ``flip`` adds each pair's flip-and-swap copy;
+    ``balance`` resamples the sequences by ``sqrt_balanced_indices``."""
     from svs_model.data.real_pairs import RealPairsDataset
 
     ds = RealPairsDataset(real_roots(root), split=split)
+    if balance:
+        ds = SubsetSource(ds, sqrt_balanced_indices(ds.sequences))
     if flip:
         ds = FlipSwapSource(ds)
     if not labels:

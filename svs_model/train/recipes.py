@@ -62,6 +62,9 @@ class StageRecipe:
         swapped (the right view as a left view, with its own proxy labels).
     crop_jitter: vsn / e2e stages: widen the resize range by this and crop anywhere in the
         frame (not only the centre), so one rig's horizon row is not learned as a depth cue.
+    sequence_balance: ``real-pairs`` stages: resample the real sequences by the square root
+        of their size ratio (``sqrt_balanced_indices``), so one long drive does not drown the
+        other rigs' pairs.
     """
 
     name: str
@@ -92,6 +95,7 @@ class StageRecipe:
     proxy_filter: str = "none"
     flip_swap: bool = False
     crop_jitter: float = 0.0
+    sequence_balance: bool = False
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -209,7 +213,8 @@ OPTIMIZERS = ("sgd", "adam")
 def override(stage: StageRecipe, steps: int | None = None, batch_size: int | None = None,
              lr: float | None = None, data: str | None = None, optimizer: str | None = None,
              photometric_weight: float | None = None, proxy_filter: str | None = None,
-             crop_jitter: float | None = None, real_repeat: int | None = None) -> StageRecipe:
+             crop_jitter: float | None = None, real_repeat: int | None = None,
+             sequence_balance: bool | None = None) -> StageRecipe:
     """The stage with the CLI's overrides applied (None keeps the recipe's value). A new
     ``optimizer`` keeps the schedule (milestones, warm-up) and the weight decay."""
     if steps is not None and steps < 1:
@@ -234,6 +239,8 @@ def override(stage: StageRecipe, steps: int | None = None, batch_size: int | Non
         raise SVSError(f"--real-repeat must be >= 1, got {real_repeat}")
     if real_repeat is not None:
         stage = replace(stage, real_repeat=real_repeat)
+    if sequence_balance is not None:
+        stage = replace(stage, sequence_balance=sequence_balance)
     if photometric_weight is not None:
         stage = replace(stage, photometric_weight=photometric_weight)
     if proxy_filter is not None:

@@ -239,7 +239,8 @@ def open_real_sources(run: StageRun, render_wh: tuple[int, int]):
     r = run.recipe
     labels = r.stage != "vsn"
     proxy_cache = run.proxy_cache or run.out_dir / "proxy-cache"
-    real_train = open_real_pairs(run.root, "train", labels, proxy_cache, flip=r.flip_swap)
+    real_train = open_real_pairs(run.root, "train", labels, proxy_cache, flip=r.flip_swap,
+                                 balance=r.sequence_balance)
     real_val = open_real_pairs(run.root, "val", labels, proxy_cache)
     parts, repeats = [real_train], [r.real_repeat]
     for data, num in r.mix:
