@@ -295,7 +295,8 @@ def run_stage(run: StageRun, info: DistInfo | None = None) -> Path:
         metrics = evaluate_stage(r.stage, model, val_set, info.device, sparse)
         meta = {
             "step": result.step, "metrics": metrics, "wall_time_s": round(wall, 1),
-            "training_data": {"data": r.data, "root": str(run.root) if run.root else None,
+            "training_data": {"data": r.data, "root": ([str(p) for p in run.root] if isinstance(run.root, list)
+                                       else str(run.root) if run.root else None),
                               "num_samples": len(train_source), "val_samples": len(val_source),
                               "val_held_out": held_out,
                               "sparse_gt": sparse, "render_size_wh": list(render_wh),
