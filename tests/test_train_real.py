@@ -169,3 +169,22 @@ def test_real_pairs_balance_keeps_ids_and_sequences(tmp_path):
     single_ids = [i for i, s in zip(plain.ids, plain.sequences, strict=True) if s.startswith("single")]
     assert balanced.ids.count(single_ids[0]) == 2
     np.testing.assert_array_equal(balanced[5].left, balanced[4].left)
+
+
+def test_cli_passes_the_real_stage_options_to_the_run(tmp_path, monkeypatch):
+    from typer.testing import CliRunner
+
+    from svs_model.cli.main import app
+
+    seen = []
+    monkeypatch.setattr(stages_mod, "run_stage", lambda run, info=None: seen.append(run))
+    pairs = tmp_path / "pairs"
+    pairs.mkdir()
+    args = ["train", "vsn", "--recipe-stage", "tiny-real-vsn", "--data", "real-pairs", "--root", str(pairs),
+            "--root", str(pairs), "--out", str(tmp_path / "o"), "--proxy-cache", str(tmp_path / "pc"),
+            "--real-repeat", "3", "--sequence-balance", "--crop-jitter", "0.25"]
+    result = CliRunner().invoke(app, args)
+    assert result.exception is None, result.output
+    (run,) = seen
+    assert run.proxy_cache == tmp_path / "pc" and run.root == [pairs, pairs]
+    assert (run.recipe.real_repeat, run.recipe.sequence_balance, run.recipe.crop_jitter) == (3, True, 0.25)

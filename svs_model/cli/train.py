@@ -28,6 +28,7 @@ def train(
     real_repeat: Annotated[int | None, typer.Option("--real-repeat", help="real-pairs: how many times the real training pairs are listed beside the synthetic mix (default: the recipe's)")] = None,
     sequence_balance: Annotated[bool | None, typer.Option("--sequence-balance/--no-sequence-balance", help="real-pairs: resample the real sequences by the square root of their size ratio, so one long drive does not drown the other rigs (default: the recipe's)")] = None,
     gt_depth: Annotated[str, typer.Option("--gt-depth", help="kitti-raw / kitti2015: LiDAR depth axis, velo-x (the authors', default) or cam-z")] = "velo-x",
+    proxy_cache: Annotated[Path | None, typer.Option("--proxy-cache", help="real-pairs: folder of the cached SGBM proxy labels, shareable between runs (default OUT/proxy-cache)")] = None,
     synth_cache: Annotated[Path | None, typer.Option("--synth-cache", help="real-pairs: SVS-Synth scene cache of the synthetic mix (default OUT/synth-cache)")] = None,
     steps: Annotated[int | None, typer.Option("--steps", help="optimiser steps (default: the recipe's)")] = None,
     batch_size: Annotated[int | None, typer.Option("--batch-size", help="samples per step and process")] = None,
@@ -119,7 +120,7 @@ def train(
 
     run_root = roots if data == "real-pairs" else (roots[0] if roots else None)
     run = StageRun(recipe=stage_recipe, preset=preset, out_dir=out, checkpoint_dir=out / f"{preset}-{stage}",
-                   root=run_root, seed=seed, synth_cache=synth_cache, gt_depth=gt_depth, resume=resume, device=device, amp=amp, rerun_path=rerun,
+                   root=run_root, seed=seed, synth_cache=synth_cache, proxy_cache=proxy_cache, gt_depth=gt_depth, resume=resume, device=device, amp=amp, rerun_path=rerun,
                    vsn_from=vsn_from, smn_from=smn_from, num_workers=workers, progress=progress,
                    batchnorm=batchnorm)
     run_stage(run)
