@@ -16,6 +16,7 @@ means no augmentation.
 from __future__ import annotations
 
 import os
+from collections import Counter
 from collections.abc import Sequence
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import replace
@@ -294,9 +295,7 @@ def sqrt_balanced_indices(groups: Sequence[str]) -> list[int]:
     """Indices 0..n-1, those of group g listed round(sqrt(n_max / n_g)) times, where n_g is
     the group's size and n_max the largest group's: square-root resampling, so that one long
     sequence does not drown the few pairs of other rigs, nor do single pairs dominate."""
-    sizes: dict[str, int] = {}
-    for g in groups:
-        sizes[g] = sizes.get(g, 0) + 1
+    sizes = Counter(groups)
     n_max = max(sizes.values(), default=0)
     return [i for i, g in enumerate(groups) for _ in range(max(1, round((n_max / sizes[g]) ** 0.5)))]
 

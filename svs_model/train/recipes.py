@@ -189,7 +189,7 @@ RECIPES: dict[str, Recipe] = {
                         mix=(("synth-flying", 1000), ("synth-driving", 600)), real_repeat=4, flip_swap=True,
                         smoothness_weight=0.05, ckpt_every=100, log_every=20),
             # The real VSN and e2e stages list the real pairs once beside 600 driving scenes:
-            # of five VSN variants (README, "Real photos") that had the lowest mean mono D1
+            # of seven VSN variants (README, "Real photos") that had the lowest mean mono D1
             # against proxies over the held-out Karlsruhe frames and the held-out KITTI
             # testing pairs; five repeats, sequence balancing and crop jitter learned the
             # Karlsruhe rig at the cost of KITTI.
