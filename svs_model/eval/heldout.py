@@ -35,7 +35,8 @@ def heldout_scores(vsn_from: str | Path, smn_from: str | Path, roots: list[Path]
     model = SVSNet(cfg)
     load_parts_from(model, vsn_from, VSN_PARTS, preset=preset)
     load_parts_from(model, smn_from, SMN_PARTS, preset=preset)
-    labelled = open_real_pairs(roots, split, True, proxy_cache)
+    source = open_real_pairs(roots, split, True, proxy_cache)
+    labelled = [source[i] for i in range(len(source))]  # decoded once, scored twice
     cpu = torch.device("cpu")
     mono = evaluate_stage("e2e", model, stage_dataset("e2e", labelled, cfg.vsn_size_wh, cfg.smn_size_wh,
                                                       "real-pairs"), cpu, True)

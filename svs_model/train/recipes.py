@@ -238,18 +238,11 @@ def override(stage: StageRecipe, steps: int | None = None, batch_size: int | Non
         raise SVSError(f"unknown --proxy-filter {proxy_filter!r}; choose one of {', '.join(PROXY_FILTERS)}")
     if crop_jitter is not None and not 0 <= crop_jitter <= 2:
         raise SVSError(f"--crop-jitter must be in [0, 2], got {crop_jitter}")
-    if crop_jitter is not None:
-        stage = replace(stage, crop_jitter=crop_jitter)
     if real_repeat is not None and real_repeat < 1:
         raise SVSError(f"--real-repeat must be >= 1, got {real_repeat}")
-    if real_repeat is not None:
-        stage = replace(stage, real_repeat=real_repeat)
-    if sequence_balance is not None:
-        stage = replace(stage, sequence_balance=sequence_balance)
-    if photometric_weight is not None:
-        stage = replace(stage, photometric_weight=photometric_weight)
-    if proxy_filter is not None:
-        stage = replace(stage, proxy_filter=proxy_filter)
+    fields = {"photometric_weight": photometric_weight, "proxy_filter": proxy_filter, "crop_jitter": crop_jitter,
+              "real_repeat": real_repeat, "sequence_balance": sequence_balance}
+    stage = replace(stage, **{k: v for k, v in fields.items() if v is not None})
     opt = stage.optimizer if optimizer is None else replace(stage.optimizer, name=optimizer)
     opt = opt if lr is None else replace(opt, lr=lr)
     # Milestones, warm-up and the DispNet curriculum stay in absolute steps, so a run cut
