@@ -24,6 +24,9 @@ class VSNConfig:
     fc_channels: hidden width of the fc branch (paper: 4096).
     batchnorm: BatchNorm (eps 1e-3) in the pool1..pool4 branches (the authors' first stage).
     padding: selection-layer padding past the right edge, ``"zeros"`` or ``"border"``.
+    encoder: ``"vgg"`` (VGG16 topology at ``vgg_channels``, the paper's) or
+        ``"mobilenet_v2"`` (MobileNetV2 1.0, ImageNet-initialisable; its five taps at the same
+        strides replace pool1..pool5, ``vgg_channels`` is then unused).
     """
 
     width: int = 640
@@ -35,6 +38,7 @@ class VSNConfig:
     fc_channels: int = 4096
     batchnorm: bool = False
     padding: str = "zeros"
+    encoder: str = "vgg"
 
 
 @dataclass(frozen=True)
@@ -60,12 +64,18 @@ class SMNConfig:
 
 @dataclass(frozen=True)
 class SVSConfig:
-    """The whole pipeline: the SMN runs at ``smn_scale`` times the VSN size."""
+    """The whole pipeline: the SMN runs at ``smn_scale`` times the VSN size.
+
+    canonical: train and infer in one canonical camera (``svs_model.canonical``): images are
+    rescaled to the canonical focal and principal point instead of being resized whole, and
+    the VSN renders the canonical baseline's right view.
+    """
 
     preset: str
     vsn: VSNConfig = field(default_factory=VSNConfig)
     smn: SMNConfig = field(default_factory=SMNConfig)
     smn_scale: int = 2
+    canonical: bool = False
 
     @property
     def vsn_size_wh(self) -> tuple[int, int]:
@@ -85,13 +95,16 @@ class SVSConfig:
 
         try:
             return cls(preset=d["preset"], vsn=VSNConfig(**tup(d["vsn"])),
-                       smn=SMNConfig(**tup(d["smn"])), smn_scale=int(d.get("smn_scale", 2)))
+                       smn=SMNConfig(**tup(d["smn"])), smn_scale=int(d.get("smn_scale", 2)),
+                       canonical=bool(d.get("canonical", False)))
         except (KeyError, TypeError) as e:
             raise SVSError(f"model config is malformed ({e})") from None
 
 
 _TINY_VSN = VSNConfig(width=320, height=96, num_disparities=33, vgg_channels=(8, 16, 32, 48, 64),
                       branch_channels=12, top="conv", fc_channels=0)
+_TINY_SMN = SMNConfig(encoder_channels=(8, 16, 32, 48, 64, 96), redir_channels=8,
+                      decoder_channels=(48, 32, 24, 16, 8, 4), max_displacement=20)
 
 PRESETS: dict[str, SVSConfig] = {
     # SPEC sections 2-3: 640x192 VSN with the fc top, D = 65; 1280x384 DispFullNet.
@@ -104,8 +117,17 @@ PRESETS: dict[str, SVSConfig] = {
     "tiny": SVSConfig(
         preset="tiny",
         vsn=_TINY_VSN,
-        smn=SMNConfig(encoder_channels=(8, 16, 32, 48, 64, 96), redir_channels=8,
-                      decoder_channels=(48, 32, 24, 16, 8, 4), max_displacement=20),
+        smn=_TINY_SMN,
+    ),
+    # Real photos: tiny's sizes and SMN, the VSN encoder MobileNetV2 initialised from
+    # ImageNet (the paper starts VGG16 from ImageNet), 32-channel branches, and one
+    # canonical camera for training and inference.
+    "mobile": SVSConfig(
+        preset="mobile",
+        vsn=VSNConfig(width=320, height=96, num_disparities=33, branch_channels=32, top="conv", fc_channels=0,
+                      encoder="mobilenet_v2"),
+        smn=_TINY_SMN,
+        canonical=True,
     ),
     # The width probe of the real-photo work: tiny's VSN, an SMN twice as wide (4x the
     # SMN's FLOPs, 1.9 M parameters). Trained only to measure whether width limits matching.

@@ -29,6 +29,9 @@ def train(
     sequence_balance: Annotated[bool | None, typer.Option("--sequence-balance/--no-sequence-balance", help="real-pairs: resample the real sequences by the square root of their size ratio, so one long drive does not drown the other rigs (default: the recipe's)")] = None,
     gt_depth: Annotated[str, typer.Option("--gt-depth", help="kitti-raw / kitti2015: LiDAR depth axis, velo-x (the authors', default) or cam-z")] = "velo-x",
     proxy_cache: Annotated[Path | None, typer.Option("--proxy-cache", help="real-pairs: folder of the cached SGBM proxy labels, shareable between runs (default OUT/proxy-cache)")] = None,
+    teacher: Annotated[Path | None, typer.Option("--teacher", help="real-pairs: folder of a stereo teacher's disparity maps (NAME_disp_left.png / NAME_disp_right.png beside each pair's path, KITTI 16-bit PNG); stages with labels=teacher use them where a pair has them, SGBM proxies elsewhere")] = None,
+    val_root: Annotated[list[Path] | None, typer.Option("--val-root", help="real-pairs: a folder of pairs held out whole for validation (repeat for several)")] = None,
+    imagenet: Annotated[Path | None, typer.Option("--imagenet", help="preset mobile, vsn stage: the MobileNetV2 1.0 ImageNet TFLite file the encoder starts from")] = None,
     synth_cache: Annotated[Path | None, typer.Option("--synth-cache", help="real-pairs: SVS-Synth scene cache of the synthetic mix (default OUT/synth-cache)")] = None,
     steps: Annotated[int | None, typer.Option("--steps", help="optimiser steps (default: the recipe's)")] = None,
     batch_size: Annotated[int | None, typer.Option("--batch-size", help="samples per step and process")] = None,
@@ -80,9 +83,13 @@ def train(
     for r in roots:
         if data is not None and not data.startswith("synth-") and not r.is_dir():
             raise SVSError(f"{r}: --root folder not found")
-    for r in real or []:
+    for r in [*(real or []), *(val_root or [])]:
         if not r.is_dir():
-            raise SVSError(f"{r}: --real folder not found")
+            raise SVSError(f"{r}: folder not found")
+    if teacher is not None and not teacher.is_dir():
+        raise SVSError(f"{teacher}: --teacher folder not found")
+    if imagenet is not None and not imagenet.is_file():
+        raise SVSError(f"{imagenet}: --imagenet file not found")
     if len(roots) > 1 and data != "real-pairs":
         raise SVSError("several --root folders are only for --data real-pairs")
     if real and stage != "recipe":
@@ -99,7 +106,8 @@ def train(
         run_recipe(preset, out, root=roots[0] if roots else None, seed=seed, resume=resume, device=device,
                    amp=amp, rerun_path=rerun, steps=steps, batch_size=batch_size, lr=lr, num_scenes=num_scenes,
                    num_workers=workers, progress=progress, real_roots=real or None,
-                   ckpt_every=ckpt_every, ckpt_minutes=ckpt_minutes)
+                   ckpt_every=ckpt_every, ckpt_minutes=ckpt_minutes, teacher=teacher,
+                   val_roots=val_root or None, imagenet=imagenet)
         return
     names = [s.name for s in recipe.stages if s.stage == stage]
     if recipe_stage is not None and recipe_stage not in names:
@@ -118,9 +126,10 @@ def train(
         stage_recipe = replace(stage_recipe, ckpt_minutes=ckpt_minutes)
     from svs_model.train.stages import StageRun, run_stage  # torch: after the option checks
 
-    run_root = roots if data == "real-pairs" else (roots[0] if roots else None)
+    run_root = roots if stage_recipe.data == "real-pairs" else (roots[0] if roots else None)
     run = StageRun(recipe=stage_recipe, preset=preset, out_dir=out, checkpoint_dir=out / f"{preset}-{stage}",
                    root=run_root, seed=seed, synth_cache=synth_cache, proxy_cache=proxy_cache, gt_depth=gt_depth, resume=resume, device=device, amp=amp, rerun_path=rerun,
-                   vsn_from=vsn_from, smn_from=smn_from, num_workers=workers, progress=progress,
-                   batchnorm=batchnorm)
+                   vsn_from=vsn_from, smn_from=smn_from,
+                   num_workers=workers, progress=progress, batchnorm=batchnorm, teacher=teacher,
+                   val_roots=val_root or None, imagenet=imagenet)
     run_stage(run)

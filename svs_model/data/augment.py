@@ -24,7 +24,8 @@ from svs_model.geometry import resize_rgb
 PAPER_VSN_WH = (640, 192)
 PAPER_VSN_BASE_SCALE = 1 / 1.9
 PAPER_E2E_WH = (1280, 384)
-GT_FIELDS = ("disparity_px", "valid", "depth_m", "noc_mask", "obj_map")
+GT_FIELDS = ("disparity_px", "valid", "depth_m", "noc_mask", "obj_map", "disparity_right_px")
+DISPARITY_FIELDS = ("disparity_px", "disparity_right_px")  # values scale with the width
 
 
 def _nearest(a: np.ndarray, width: int, height: int) -> np.ndarray:
@@ -51,7 +52,7 @@ def resize_sample(sample: StereoSample, width: int, height: int) -> StereoSample
         a = getattr(sample, name)
         if a is not None:
             a = _nearest(a, width, height)
-            setattr(out, name, a * np.float32(sx) if name == "disparity_px" else a)
+            setattr(out, name, a * np.float32(sx) if name in DISPARITY_FIELDS else a)
     return out
 
 
@@ -88,7 +89,9 @@ def random_crop(sample: StereoSample, rng: np.random.Generator, width: int, heig
 def flip_swap(sample: StereoSample) -> StereoSample:
     """Mirror both views and swap them: the flipped right becomes the new left, so the new
     pair is again a left/right pair with positive disparity. The left view's ground truth
-    belongs to the old left and is dropped (set to None)."""
+    belongs to the old left and is dropped (set to None), except a right-view disparity
+    (``disparity_right_px``), which becomes the new left view's, and the old left view's
+    disparity the new right view's."""
     if sample.right is None:
         raise SVSError(f"{sample.source_id or 'sample'}: flip_swap needs a right view")
     cam = sample.camera
@@ -99,6 +102,12 @@ def flip_swap(sample: StereoSample) -> StereoSample:
                   meta={**sample.meta, "flipped": True})
     for name in GT_FIELDS:
         setattr(out, name, None)
+    if sample.disparity_right_px is not None:
+        out.disparity_px = np.ascontiguousarray(sample.disparity_right_px[:, ::-1])
+        out.valid = out.disparity_px > 0
+        if sample.disparity_px is not None:
+            old = sample.disparity_px if sample.valid is None else np.where(sample.valid, sample.disparity_px, 0)
+            out.disparity_right_px = np.ascontiguousarray(old[:, ::-1]).astype(np.float32)
     return out
 
 

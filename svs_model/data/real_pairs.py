@@ -8,6 +8,7 @@ Every folder under each root that holds one of these layouts is a *sequence*:
 | KITTI raw | ``image_02/[data/]NAME`` | ``image_03/[data/]NAME`` |
 | KITTI 2015 | ``image_2/NAME`` | ``image_3/NAME`` |
 | KITTI 2012 | ``colored_0/NAME`` | ``colored_1/NAME`` |
+| KITTI odometry (grey) | ``image_0/NAME`` | ``image_1/NAME`` |
 | plain | ``left.png`` / ``left/NAME`` | ``right.png`` / ``right/NAME`` |
 
 Grey images are replicated to three channels (``read_image_rgb``). The camera comes from a
@@ -35,7 +36,7 @@ from svs_model.errors import SVSError
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".ppm", ".bmp")
 # (left folder, right folder) pairs of the KITTI-style layouts, checked in this order.
 FOLDER_PAIRS = (("image_02", "image_03"), ("image_2", "image_3"), ("colored_0", "colored_1"),
-                ("left", "right"))
+                ("image_0", "image_1"), ("left", "right"))
 KARLSRUHE_LEFT = re.compile(r"^I1_(\d+)\.(png|jpg)$", re.I)
 
 

@@ -22,6 +22,9 @@ class StereoSample:
         depth_m: (H, W) float32 depth in metres (camera z), 0 = no measurement, or None.
         noc_mask: (H, W) bool, True where the pixel is visible in both views, or None.
         obj_map: (H, W) uint8, 0 = background, > 0 = foreground object (KITTI 2015), or None.
+        disparity_right_px: (H, W) float32 disparity of the right view (x_left = x_right + d),
+            0 = none, or None; a teacher's second map, which flip-and-swap turns into the
+            mirrored pair's left-view labels.
         camera: the left camera and baseline, or None when the dataset has no calibration.
         source_id: a stable id, e.g. ``kitti2015/000000_10`` or ``2011_09_26_drive_0002/0000000069``.
         meta: free-form extras (dataset name, paths).
@@ -34,6 +37,7 @@ class StereoSample:
     depth_m: np.ndarray | None = None
     noc_mask: np.ndarray | None = None
     obj_map: np.ndarray | None = None
+    disparity_right_px: np.ndarray | None = None
     camera: Camera | None = None
     source_id: str = ""
     meta: dict = field(default_factory=dict)

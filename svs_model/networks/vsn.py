@@ -1,8 +1,9 @@
 """View synthesis network (SPEC section 2): Deep3D with the SVS changes.
 
-left RGB [0, 1] -> VGG16 taps pool1..pool5 -> five branches, each upsampled to half the
-input size by a bilinear-initialised grouped deconvolution -> sum -> x2 deconv -> two
-convs -> softmax over D disparities = P -> selection layer -> right view.
+left RGB [0, 1] -> VGG16 taps pool1..pool5 (or MobileNetV2's five taps at the same
+strides, ``encoder="mobilenet_v2"``) -> five branches, each upsampled to half the input size
+by a bilinear-initialised grouped deconvolution -> sum -> x2 deconv -> two convs -> softmax
+over D disparities = P -> selection layer -> right view.
 """
 
 from __future__ import annotations
@@ -16,6 +17,9 @@ from svs_model.errors import SVSError
 from svs_model.networks.layers import bilinear_deconv, check_image_tensor, conv_relu
 from svs_model.networks.vgg import VGG_MEAN_BGR, VGG16Features
 from svs_model.ops import primitive_disparity, selection
+from svs_model.ops.selection import selection_scaled
+
+ENCODERS = ("vgg", "mobilenet_v2")
 
 # (kernel, stride, padding) of the deconv that brings pool_k (1 / 2^k) to 1 / 2 resolution.
 BRANCH_DECONVS = ((1, 1, 0), (4, 2, 1), (8, 4, 2), (16, 8, 4), (32, 16, 8))
@@ -85,19 +89,26 @@ class ViewSynthesisNet(nn.Module):
         super().__init__()
         if cfg.top not in ("fc", "conv"):
             raise SVSError(f"VSN top must be 'fc' or 'conv', got {cfg.top!r}")
+        if cfg.encoder not in ENCODERS:
+            raise SVSError(f"VSN encoder must be one of {', '.join(ENCODERS)}, got {cfg.encoder!r}")
         if cfg.width % 32 or cfg.height % 32:
             raise SVSError(f"VSN size must be a multiple of 32, got {cfg.width}x{cfg.height}")
         self.cfg = cfg
         c = cfg.branch_channels
-        self.backbone = VGG16Features(tuple(cfg.vgg_channels))
+        if cfg.encoder == "mobilenet_v2":
+            from svs_model.networks.mobilenet import MOBILENET_TAP_CHANNELS, MobileNetV2Encoder
+
+            self.backbone, taps = MobileNetV2Encoder(), MOBILENET_TAP_CHANNELS
+        else:
+            self.backbone, taps = VGG16Features(tuple(cfg.vgg_channels)), tuple(cfg.vgg_channels)
         self.branches = nn.ModuleList(
             nn.Sequential(conv_relu(ch, c, 3, cfg.batchnorm), conv_relu(c, c, 3, cfg.batchnorm))
-            for ch in cfg.vgg_channels[:4]
+            for ch in taps[:4]
         )
         if cfg.top == "fc":
-            self.top = FcTop(cfg.vgg_channels[4], (cfg.height // 32, cfg.width // 32), cfg.fc_channels, c)
+            self.top = FcTop(taps[4], (cfg.height // 32, cfg.width // 32), cfg.fc_channels, c)
         else:
-            self.top = nn.Sequential(conv_relu(cfg.vgg_channels[4], c), conv_relu(c, c))
+            self.top = nn.Sequential(conv_relu(taps[4], c), conv_relu(c, c))
         self.branch_up = nn.ModuleList(bilinear_deconv(c, k, s, p) for k, s, p in BRANCH_DECONVS)
         self.head_up = bilinear_deconv(c, 4, 2, 1)
         self.head = nn.Sequential(conv_relu(c, c), nn.Conv2d(c, cfg.num_disparities, 3, padding=1))
@@ -118,9 +129,18 @@ class ViewSynthesisNet(nn.Module):
         if h % 32 or w % 32 or h < 32 or w < 32:
             raise SVSError(f"VSN input size must be a multiple of 32 (at least 32x32), got {w}x{h}")
 
-    def probabilities(self, image_vgg: torch.Tensor) -> torch.Tensor:
-        """(B, 3, h, w) Caffe-normalised image -> (B, D, h, w) disparity probabilities."""
-        pools = self.backbone(image_vgg.to(self.backbone.features[0].weight.dtype))
+    def encoder_input(self, left01: torch.Tensor) -> torch.Tensor:
+        """(B, 3, h, w) RGB [0, 1] -> what the encoder takes: Caffe's BGR minus the mean for
+        VGG, [-1, 1] RGB for MobileNetV2 (each as its ImageNet weights were trained)."""
+        if self.cfg.encoder == "mobilenet_v2":
+            from svs_model.networks.mobilenet import rgb01_to_mobilenet
+
+            return rgb01_to_mobilenet(left01)
+        return rgb01_to_vgg(left01)
+
+    def probabilities(self, encoder_in: torch.Tensor) -> torch.Tensor:
+        """(B, 3, h, w) image normalised by ``encoder_input`` -> (B, D, h, w) probabilities."""
+        pools = self.backbone(encoder_in.to(next(self.backbone.parameters()).dtype))
         feats = [branch(p) for branch, p in zip(self.branches, pools[:4], strict=True)]
         feats.append(self.top(pools[4]))
         summed = sum(up(f) for up, f in zip(self.branch_up, feats, strict=True))
@@ -135,16 +155,26 @@ class ViewSynthesisNet(nn.Module):
             logits = F.conv2d(x.contiguous(), last.weight.contiguous(), last.bias, padding=1)
         return channel_softmax(logits.float())
 
-    def forward(self, left01: torch.Tensor) -> dict[str, torch.Tensor]:
-        self.check_input(left01)
+    def render(self, left01: torch.Tensor, prob: torch.Tensor,
+               baseline_ratio: torch.Tensor | None = None) -> torch.Tensor:
+        """The right view (B, 3, h, w) RGB [0, 1] that ``prob`` (B, D, h, w) selects from
+        ``left01``; ``baseline_ratio`` (B,): the right camera at that many times the baseline
+        P was trained for (channel d shifts by d x ratio px; None = 1)."""
         # float32 for the selection: bf16's 8-bit mantissa would quantise 0..255 to steps of 1
-        image_vgg = rgb01_to_vgg(left01.float())
-        prob = self.probabilities(image_vgg)
         # Selection on the mean-subtracted image: columns past the edge read the mean colour.
         # (contiguous: the op's loops over d are slow on channels_last tensors)
-        prob = prob.contiguous()
-        right_vgg = selection(prob, image_vgg.contiguous(), padding=self.cfg.padding)
-        return {"prob": prob, "right": vgg_to_rgb01(right_vgg), "prob_disparity": primitive_disparity(prob)}
+        image_vgg = rgb01_to_vgg(left01.float()).contiguous()
+        if baseline_ratio is None:
+            return vgg_to_rgb01(selection(prob, image_vgg, padding=self.cfg.padding))
+        return vgg_to_rgb01(selection_scaled(prob, image_vgg, baseline_ratio, padding=self.cfg.padding))
+
+    def forward(self, left01: torch.Tensor, baseline_ratio: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
+        """``baseline_ratio`` (B,): render the right view of a camera with that many times the
+        canonical baseline (training on pairs of other rigs); None renders the canonical one."""
+        self.check_input(left01)
+        prob = self.probabilities(self.encoder_input(left01.float())).contiguous()
+        return {"prob": prob, "right": self.render(left01, prob, baseline_ratio),
+                "prob_disparity": primitive_disparity(prob)}
 
 
 def fold_batchnorm(vsn: ViewSynthesisNet) -> ViewSynthesisNet:

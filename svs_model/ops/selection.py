@@ -117,6 +117,37 @@ def selection(prob: torch.Tensor, image: torch.Tensor, padding: str = "zeros") -
     return _Selection.apply(prob, image, padding)
 
 
+def baseline_ratio_weights(num_disp: int, ratio: torch.Tensor) -> torch.Tensor:
+    """(B, D, K) weights that move channel d of a probability volume to the fractional shift
+    d x ratio[b], split linearly between the two integer shifts around it (K = the largest
+    shift + 2). ratio: (B,) > 0."""
+    shift = torch.arange(num_disp, dtype=ratio.dtype, device=ratio.device)[None] * ratio[:, None]
+    k0 = shift.floor()
+    frac = shift - k0
+    k0 = k0.long()
+    weights = ratio.new_zeros(ratio.shape[0], num_disp, int(k0.max()) + 2)
+    weights.scatter_add_(2, k0[..., None], (1 - frac)[..., None])
+    weights.scatter_add_(2, (k0 + 1)[..., None], frac[..., None])
+    return weights
+
+
+def selection_scaled(prob: torch.Tensor, image: torch.Tensor, ratio: torch.Tensor,
+                     padding: str = "zeros") -> torch.Tensor:
+    """``selection`` for a right camera at ``ratio`` times the baseline the volume is for:
+    right(i, j) = sum_d prob_d(i, j) * image(i, j + d ratio), the fractional column read
+    linearly. prob (B, D, H, W), image (B, C, H, W), ratio (B,) > 0 -> (B, C, H, W).
+
+    Written as ``selection`` of the volume re-binned onto integer shifts (an einsum with
+    ``baseline_ratio_weights``), so the memory-lean selection op does the shifting."""
+    ratio = torch.as_tensor(ratio, dtype=prob.dtype, device=prob.device).reshape(-1)
+    if ratio.shape[0] != prob.shape[0] or not bool(torch.isfinite(ratio).all() and (ratio > 0).all()):
+        raise SVSError(f"selection_scaled: ratio must be {prob.shape[0]} finite values > 0, got {ratio.tolist()}")
+    if bool((ratio == 1).all()):
+        return selection(prob, image, padding)
+    weights = baseline_ratio_weights(prob.shape[1], ratio)
+    return selection(torch.einsum("bdhw,bdk->bkhw", prob, weights).contiguous(), image, padding)
+
+
 def selection_export_form(prob: torch.Tensor, image: torch.Tensor, padding: str = "zeros") -> torch.Tensor:
     """The same sum from standard operators only (Pad, Slice, Mul, Add), what ``selection``
     runs while ``torch.onnx.export`` traces it (an autograd.Function has no ONNX form).

@@ -30,6 +30,7 @@ from torch.utils.data import Dataset
 from svs_model.camera import KITTI_SIZE_WH, Camera
 from svs_model.data.augment import (
     PAPER_E2E_WH,
+    random_crop,
     PAPER_VSN_BASE_SCALE,
     PAPER_VSN_WH,
     e2e_augment,
@@ -301,15 +302,21 @@ def sqrt_balanced_indices(groups: Sequence[str]) -> list[int]:
 
 
 def open_real_pairs(root, split: str, labels: bool, cache_dir: Path | None, flip: bool = False,
-                    balance: bool = False):
-    """Real rectified pairs (train / val frame ranges), with SGBM proxy labels when
-    ``labels`` (the SMN and e2e stages); ``flip`` adds each pair's flip-and-swap copy;
-    ``balance`` resamples the sequences by ``sqrt_balanced_indices``."""
+                    balance: bool = False, teacher: Path | None = None):
+    """Real rectified pairs (train / val frame ranges). With ``labels`` (the SMN and e2e
+    stages) each pair gets the teacher's dense labels when ``teacher`` has them
+    (``TeacherLabelledSource``), else SGBM proxies; ``flip`` adds each pair's flip-and-swap
+    copy (its labels from the teacher's right-view map, or its own proxies); ``balance``
+    resamples the sequences by ``sqrt_balanced_indices``."""
     from svs_model.data.real_pairs import RealPairsDataset
 
-    ds = RealPairsDataset(real_roots(root), split=split)
+    pairs = ds = RealPairsDataset(real_roots(root), split=split)
+    if teacher is not None:
+        from svs_model.train.teacher_labels import TeacherLabelledSource
+
+        ds = TeacherLabelledSource(pairs, teacher)
     if balance:
-        ds = SubsetSource(ds, sqrt_balanced_indices(ds.sequences))
+        ds = SubsetSource(ds, sqrt_balanced_indices(pairs.sequences))
     if flip:
         ds = FlipSwapSource(ds)
     if not labels:
@@ -395,17 +402,74 @@ def stereo_sample(source, key: Key, what: str) -> tuple[StereoSample, np.random.
     return s, rng
 
 
+def canonical_view(s: StereoSample, rng: np.random.Generator | None, canonical: Camera,
+                   fov_crop: float = 0.0, photometric: float = 0.0) -> StereoSample:
+    """A sample seen through the canonical camera (``svs_model.canonical``). Augmented
+    (``rng``): with probability ``fov_crop`` a random window of 50-100 % of each side is cut
+    from the photo first, with its own intrinsics, as a narrower camera would see it (then
+    padded around in the frame); photometric changes of ``photometric`` strength."""
+    from svs_model.canonical import canonical_sample
+
+    if rng is not None and fov_crop > 0 and rng.random() < fov_crop:
+        w, h = s.size_wh
+        s = random_crop(s, rng, max(32, int(w * rng.uniform(0.5, 1.0))), max(32, int(h * rng.uniform(0.5, 1.0))))
+    s = canonical_sample(s, canonical)
+    if rng is not None and photometric > 0:
+        cov = s.meta["coverage"]
+        s = photometric_augment(s, rng, strength=photometric)
+        s.left[~cov], s.right[~cov] = 0, 0  # the padding stays black, as at inference
+    return s
+
+
+def canonical_tensors(s: StereoSample, size_wh: tuple[int, int]) -> dict:
+    """A canonical sample's labels at ``size_wh``: disparity (1, h, w) px of that size for
+    the canonical baseline (the pair's own divided by its baseline ratio), valid (1, h, w),
+    coverage (1, h, w) bool, baseline_ratio () = pair baseline / canonical baseline."""
+    from svs_model.camera import KITTI_BASELINE_M
+
+    ratio = float(s.camera.baseline_m) / KITTI_BASELINE_M
+    if s.size_wh != tuple(size_wh):
+        s = resize_sample(replace(s, right=None, disparity_right_px=None), *size_wh)
+    cov = cv2_nearest(s.meta["coverage"], size_wh) if s.meta["coverage"].shape[::-1] != tuple(size_wh) \
+        else s.meta["coverage"]
+    if s.disparity_px is None:
+        disp = torch.zeros(1, size_wh[1], size_wh[0])
+        valid = torch.zeros(1, size_wh[1], size_wh[0], dtype=torch.bool)
+    else:
+        disp, valid = disparity_tensors(s)
+        disp = disp / ratio
+    return {"disparity": disp, "valid": valid & torch.from_numpy(cov)[None],
+            "coverage": torch.from_numpy(np.ascontiguousarray(cov))[None],
+            "baseline_ratio": torch.tensor(ratio, dtype=torch.float32)}
+
+
+def cv2_nearest(mask: np.ndarray, size_wh: tuple[int, int]) -> np.ndarray:
+    import cv2
+
+    return cv2.resize(mask.astype(np.uint8), tuple(size_wh), interpolation=cv2.INTER_NEAREST_EXACT) > 0
+
+
 class VSNTrainSet(Dataset):
     """VSN stage: {"left", "right"} (3, h, w) float in [0, 1] at the VSN size (SPEC 2 augmentation)."""
 
-    def __init__(self, source, vsn_wh: tuple[int, int], crop_jitter: float = 0.0):
+    def __init__(self, source, vsn_wh: tuple[int, int], crop_jitter: float = 0.0,
+                 canonical: Camera | None = None, fov_crop: float = 0.0, photometric: float = 0.0):
         self.source, self.vsn_wh, self.crop_jitter = source, tuple(vsn_wh), crop_jitter
+        # canonical: the canonical camera at the SMN size; the VSN sees its frame downscaled,
+        # plus labels, coverage and baseline ratio (``canonical_tensors``)
+        self.canonical, self.fov_crop, self.photometric = canonical, fov_crop, photometric
 
     def __len__(self) -> int:
         return len(self.source)
 
     def __getitem__(self, key: Key) -> dict:
         s, rng = stereo_sample(self.source, key, "VSN training")
+        if self.canonical is not None:
+            s = canonical_view(s, rng, self.canonical, self.fov_crop, self.photometric)
+            labels = canonical_tensors(s, self.vsn_wh)
+            small = resize_sample(replace(s, disparity_px=None, valid=None, depth_m=None, noc_mask=None,
+                                          obj_map=None, disparity_right_px=None), *self.vsn_wh)
+            return {"left": image_tensor(small.left), "right": image_tensor(small.right), **labels}
         if rng is None:
             s = resize_sample(s, *self.vsn_wh)
         else:
@@ -424,8 +488,10 @@ class SMNTrainSet(Dataset):
     """
 
     def __init__(self, source, smn_wh: tuple[int, int], fit: bool = True,
-                 crop_wh: tuple[int, int] | None = None, photometric: float = 0.0):
+                 crop_wh: tuple[int, int] | None = None, photometric: float = 0.0,
+                 canonical: Camera | None = None):
         self.source, self.smn_wh, self.fit = source, tuple(smn_wh), fit
+        self.canonical = canonical  # the canonical camera at the SMN size (then crops of its frame)
         # crop_wh: train on random crops of the SMN-size frame (fully convolutional: the
         # same disparity scale as at test time, more steps per minute).
         self.crop_wh = tuple(crop_wh) if crop_wh else self.smn_wh
@@ -437,7 +503,13 @@ class SMNTrainSet(Dataset):
     def __getitem__(self, key: Key) -> dict:
         s, rng = stereo_sample(self.source, key, "SMN training")
         w, h = s.size_wh
-        if rng is None:
+        if self.canonical is not None:
+            s = canonical_view(s, None, self.canonical)
+            if rng is not None:
+                s = random_crop(s, rng, *self.crop_wh)
+                if self.photometric > 0:
+                    s = photometric_augment(s, rng, strength=self.photometric)
+        elif rng is None:
             s = resize_sample(s, *self.smn_wh)
         else:
             scale = max(self.smn_wh[0] / w, self.smn_wh[1] / h) if self.fit else 1.0
@@ -456,15 +528,27 @@ class E2ETrainSet(Dataset):
     VSN loss target), disparity (1, H, W) px of the SMN input, valid (1, H, W) bool.
     """
 
-    def __init__(self, source, vsn_wh: tuple[int, int], smn_wh: tuple[int, int], crop_jitter: float = 0.0):
+    def __init__(self, source, vsn_wh: tuple[int, int], smn_wh: tuple[int, int], crop_jitter: float = 0.0,
+                 canonical: Camera | None = None, fov_crop: float = 0.0, photometric: float = 0.0):
         self.source, self.vsn_wh, self.smn_wh = source, tuple(vsn_wh), tuple(smn_wh)
         self.crop_jitter = crop_jitter
+        self.canonical, self.fov_crop, self.photometric = canonical, fov_crop, photometric
 
     def __len__(self) -> int:
         return len(self.source)
 
     def __getitem__(self, key: Key) -> dict:
         s, rng = stereo_sample(self.source, key, "end-to-end training")
+        if self.canonical is not None:
+            # SMN-size labels for the canonical baseline: the SMN matches the synthetic view
+            s = canonical_view(s, rng, self.canonical, self.fov_crop, self.photometric)
+            labels = canonical_tensors(s, self.smn_wh)
+            small = resize_sample(replace(s, disparity_px=None, valid=None, depth_m=None, noc_mask=None,
+                                          obj_map=None, disparity_right_px=None), *self.vsn_wh)
+            return {"left_smn": image_tensor(s.left), "right_smn": image_tensor(s.right),
+                    "left_vsn": image_tensor(small.left), "right_vsn": image_tensor(small.right),
+                    "coverage_vsn": torch.from_numpy(cv2_nearest(s.meta["coverage"], self.vsn_wh))[None],
+                    **labels}
         if rng is None:
             s = resize_sample(s, *self.smn_wh)
         else:
@@ -480,11 +564,14 @@ class E2ETrainSet(Dataset):
 
 def stage_dataset(stage: str, source, vsn_wh: tuple[int, int], smn_wh: tuple[int, int], data: str,
                   crop_wh: tuple[int, int] | None = None, photometric: float = 0.0,
-                  crop_jitter: float = 0.0) -> Dataset:
+                  crop_jitter: float = 0.0, canonical: Camera | None = None, fov_crop: float = 0.0) -> Dataset:
+    """The torch Dataset of ``stage``. canonical: the canonical camera at the SMN size for a
+    canonical preset (None: the whole-frame resize of the other presets)."""
     if stage == "vsn":
-        return VSNTrainSet(source, vsn_wh, crop_jitter)
+        return VSNTrainSet(source, vsn_wh, crop_jitter, canonical, fov_crop, photometric)
     if stage == "smn":
-        return SMNTrainSet(source, smn_wh, fit=data != "sceneflow", crop_wh=crop_wh, photometric=photometric)
+        return SMNTrainSet(source, smn_wh, fit=data != "sceneflow", crop_wh=crop_wh, photometric=photometric,
+                           canonical=canonical)
     if stage == "e2e":
-        return E2ETrainSet(source, vsn_wh, smn_wh, crop_jitter)
+        return E2ETrainSet(source, vsn_wh, smn_wh, crop_jitter, canonical, fov_crop, photometric)
     raise SVSError(f"unknown stage {stage!r}; choose vsn, smn or e2e")

@@ -126,7 +126,8 @@ def cached_proxy(left: np.ndarray, right: np.ndarray, cache_dir: Path | None,
 
 class ProxyLabelledSource:
     """A source of pairs without GT, with SGBM proxy labels as sparse ``disparity_px`` /
-    ``valid`` (``meta["gt"] = "sgbm-proxy"``)."""
+    ``valid`` (``meta["gt"] = "sgbm-proxy"``). A sample that already carries labels (a
+    teacher's, ``TeacherLabelledSource``) passes through: SGBM is the fallback."""
 
     def __init__(self, source, cache_dir: Path | None, options: ProxyOptions = ProxyOptions()):
         self.source, self.cache_dir, self.options = source, cache_dir, options
@@ -137,6 +138,8 @@ class ProxyLabelledSource:
 
     def __getitem__(self, index: int) -> StereoSample:
         s = self.source[index]
+        if s.disparity_px is not None:
+            return s
         if s.right is None:
             raise SVSError(f"{s.source_id or index}: proxy labels need a right view")
         disp, valid = cached_proxy(s.left, s.right, self.cache_dir, self.options)

@@ -18,6 +18,7 @@ from svs_model.errors import SVSError
 STAGES = ("vsn", "smn", "e2e")
 DATA_CHOICES = ("synth-driving", "synth-flying", "kitti-raw", "kitti2015", "sceneflow", "real-pairs")
 PROXY_FILTERS = ("none", "depth-hints")
+LABEL_SOURCES = ("sgbm", "teacher")
 
 
 @dataclass(frozen=True)
@@ -65,6 +66,13 @@ class StageRecipe:
     sequence_balance: ``real-pairs`` stages: resample the real sequences by the square root
         of their size ratio (``sqrt_balanced_indices``), so one long drive does not drown the
         other rigs' pairs.
+    labels: ``real-pairs`` stages: ``sgbm`` (SGBM proxies) or ``teacher`` (a stereo teacher's
+        dense maps from ``--teacher DIR`` where a pair has them, SGBM proxies elsewhere).
+    vsn_disparity_weight: vsn stage: weight of an L1 term between the VSN's expected
+        disparity and the labels (teacher or ground truth; 0 = the paper's view synthesis only).
+    fov_crop: canonical presets, vsn / e2e: probability of training on a random window of
+        the photo with its own intrinsics (a narrower camera), padded in the canonical frame.
+    imagenet_init: vsn stage from scratch: start a MobileNetV2 encoder from ``--imagenet FILE``.
     """
 
     name: str
@@ -96,6 +104,10 @@ class StageRecipe:
     flip_swap: bool = False
     crop_jitter: float = 0.0
     sequence_balance: bool = False
+    labels: str = "sgbm"
+    vsn_disparity_weight: float = 0.0
+    fov_crop: float = 0.0
+    imagenet_init: bool = False
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -263,3 +275,36 @@ def _width_probe() -> Recipe:
 
 
 RECIPES["small"] = _width_probe()
+
+MOBILE_SMN_STEPS, MOBILE_VSN_STEPS, MOBILE_E2E_STEPS = 2500, 1500, 600
+
+# ``mobile``: the real-photo chain of issue 19. Every stage sees the canonical camera; the
+# real pairs carry the teacher's dense labels (``--teacher DIR``), SGBM proxies where a pair
+# has none. Run with ``svs train recipe --preset mobile --real DIR... --teacher DIR
+# --imagenet FILE``; it starts from the tiny recipe's synth matching stage.
+RECIPES["mobile"] = Recipe(
+    preset="mobile",
+    stages=(
+        # Stereo: matching learnt on synth, adapted to real pairs with dense labels.
+        StageRecipe(name="mobile-real-smn", stage="smn", data="real-pairs", steps=MOBILE_SMN_STEPS, batch_size=6,
+                    optimizer=OptimizerRecipe(name="adam", lr=3e-4, milestones=(int(MOBILE_SMN_STEPS * 0.8),),
+                                              warmup_steps=50),
+                    smn_from="tiny-smn-match", grad_clip=10.0, crop_wh=(384, 128), augment=1.0,
+                    mix=(("synth-flying", 400), ("synth-driving", 300)), real_repeat=4, flip_swap=True,
+                    labels="teacher", ckpt_every=100, log_every=20),
+        # Mono: the ImageNet MobileNetV2 VSN, view synthesis plus the labels' disparity on its
+        # softmax (a dense teacher is a far stronger signal than the view loss in a 2-core budget).
+        StageRecipe(name="mobile-real-vsn", stage="vsn", data="real-pairs", steps=MOBILE_VSN_STEPS, batch_size=8,
+                    optimizer=OptimizerRecipe(name="adam", lr=3e-4, milestones=(int(MOBILE_VSN_STEPS * 0.7),),
+                                              warmup_steps=50),
+                    grad_clip=10.0, mix=(("synth-driving", 300),), real_repeat=2, flip_swap=True,
+                    labels="teacher", vsn_disparity_weight=1.0, fov_crop=0.3, augment=0.5, imagenet_init=True,
+                    ckpt_every=100, log_every=20),
+        # End to end, the teacher's disparity as the dense supervision of mono disparity.
+        StageRecipe(name="mobile-real-e2e", stage="e2e", data="real-pairs", steps=MOBILE_E2E_STEPS, batch_size=2,
+                    optimizer=OptimizerRecipe(name="adam", lr=5e-5, milestones=(int(MOBILE_E2E_STEPS * 0.7),)),
+                    vsn_from="mobile-real-vsn", smn_from="mobile-real-smn", grad_clip=10.0,
+                    mix=(("synth-driving", 300),), real_repeat=2, flip_swap=True, labels="teacher",
+                    fov_crop=0.3, augment=0.5, ckpt_every=100, log_every=20),
+    ),
+)

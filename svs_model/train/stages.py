@@ -18,6 +18,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from svs_model.canonical import canonical_camera
 from svs_model.config import SVSConfig, get_preset
 from svs_model.errors import SVSError
 from svs_model.networks.svsnet import SVSNet
@@ -43,6 +44,7 @@ from svs_model.train.loop import (
 from svs_model.train.losses import (
     e2e_loss,
     level_weights,
+    masked_l1,
     multiscale_disparity_loss,
     view_synthesis_loss,
 )
@@ -75,6 +77,9 @@ class StageRun:
     synth_cache: Path | None = None  # real-pairs stages: scene cache of the synth mix
     proxy_cache: Path | None = None  # real-pairs stages: SGBM proxy-label cache
     gt_depth: str = "velo-x"  # kitti-raw / kitti2015: the LiDAR depth axis
+    teacher: Path | None = None  # real-pairs stages with labels="teacher": the teacher's maps
+    val_roots: list[Path] | None = None  # real-pairs: folders held out whole (validation only)
+    imagenet: Path | None = None  # vsn stage with imagenet_init: the MobileNetV2 TFLite file
 
 
 # ----------------------------------------------------------------------------- step functions
@@ -83,6 +88,26 @@ class StageRun:
 def vsn_step(net: nn.Module, batch: dict, step: int) -> tuple[torch.Tensor, dict]:
     out = net(batch["left"])
     return view_synthesis_loss(out["right"], batch["right"]), {}
+
+
+def make_canonical_vsn_step(recipe: StageRecipe):
+    """The VSN step of a canonical preset: the right view rendered at each pair's baseline
+    ratio, the view loss only where the frame holds the photo, plus ``vsn_disparity_weight``
+    x the L1 of the expected disparity (VSN px, canonical baseline) to the labels."""
+    def step_fn(net: nn.Module, batch: dict, step: int) -> tuple[torch.Tensor, dict]:
+        out = net(batch["left"], baseline_ratio=batch["baseline_ratio"])
+        view = masked_view_loss(out["right"], batch["right"], batch["coverage"])
+        if recipe.vsn_disparity_weight <= 0:
+            return view, {}
+        disp = masked_l1(out["prob_disparity"], batch["disparity"], batch["valid"].bool())
+        return view + recipe.vsn_disparity_weight * disp, {"view": view.detach(), "disparity_l1": disp.detach()}
+    return step_fn
+
+
+def masked_view_loss(right_synth: torch.Tensor, right_real: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    """``view_synthesis_loss`` over the pixels of ``mask`` (B, 1, h, w) only."""
+    m = mask.to(right_synth.dtype)
+    return view_synthesis_loss(right_synth * m, right_real * m) * (m.numel() / m.sum().clamp(min=1))
 
 
 def _progress(recipe: StageRecipe, step: int) -> float:
@@ -128,11 +153,17 @@ def make_smn_step(recipe: StageRecipe, sparse: bool):
     return smn_step
 
 
-def make_e2e_step(recipe: StageRecipe, sparse: bool):
+def make_e2e_step(recipe: StageRecipe, sparse: bool, canonical: bool = False):
     def e2e_step(net: nn.Module, batch: dict, step: int) -> tuple[torch.Tensor, dict]:
         out = net(batch["left_vsn"], batch["left_smn"])
         weights = level_weights(len(out["pyramid"]), recipe.loss_schedule, _progress(recipe, step))
-        loss, parts = e2e_loss(out["pyramid"], batch["disparity"], batch["valid"], out["right"],
+        right_vsn = out["right"]
+        if canonical:  # the view loss against the pair's own right camera, where the photo is
+            vsn = net.module.vsn if hasattr(net, "module") else net.vsn
+            m = batch["coverage_vsn"].to(out["right"].dtype)
+            right_vsn = vsn.render(batch["left_vsn"], out["prob"], batch["baseline_ratio"]) * m
+            batch = {**batch, "right_vsn": batch["right_vsn"] * m}
+        loss, parts = e2e_loss(out["pyramid"], batch["disparity"], batch["valid"], right_vsn,
                                batch["right_vsn"], sparse=sparse, weights=weights,
                                vsn_weight=recipe.vsn_loss_weight)
         return loss, {k: v.detach() for k, v in parts.items()}
@@ -189,8 +220,10 @@ def evaluate_stage(stage: str, model: nn.Module, val_set, device: torch.device, 
             b = {k: v[None] for k, v in val_set[i].items()}
             b = {k: v.to(device) if k not in ("disparity", "valid") else v for k, v in b.items()}
             if stage == "vsn":
-                out = model.vsn(b["left"])
+                out = model.vsn(b["left"], baseline_ratio=b.get("baseline_ratio"))
                 psnrs.append(psnr(_u8(out["right"][0]), _u8(b["right"][0])))
+                if "disparity" in b:  # canonical: the expected disparity against the labels
+                    counts.append(_stereo_counts(out["prob_disparity"], b, sparse))
             elif stage == "smn":
                 counts.append(_stereo_counts(model.match(b["left"], b["right"])["disparity"], b, sparse))
             else:
@@ -220,11 +253,20 @@ def build_model(run: StageRun, cfg: SVSConfig) -> SVSNet:
     if run.vsn_from is not None:
         if stage == "smn":
             raise SVSError("--vsn-from does not apply to the smn stage")
-        load_parts_from(model, run.vsn_from, VSN_PARTS, preset=cfg.preset)
+        load_parts_from(model, run.vsn_from, VSN_PARTS)  # the parts' configs must match
+    elif stage == "vsn" and run.recipe.imagenet_init:
+        if cfg.vsn.encoder != "mobilenet_v2":
+            raise SVSError(f"imagenet_init needs a MobileNetV2 VSN (preset mobile), not {cfg.vsn.encoder!r}")
+        if run.imagenet is None:
+            raise SVSError(f"{run.recipe.name} starts the VSN encoder from ImageNet: give --imagenet FILE "
+                           "(the MobileNetV2 1.0 TFLite file, docs/data.md)")
+        from svs_model.networks.tflite_weights import load_imagenet_encoder
+
+        load_imagenet_encoder(model.vsn.backbone, run.imagenet)
     if run.smn_from is not None:
         if stage == "vsn":
             raise SVSError("--smn-from does not apply to the vsn stage")
-        load_parts_from(model, run.smn_from, SMN_PARTS, preset=cfg.preset)
+        load_parts_from(model, run.smn_from, SMN_PARTS)
     return model
 
 
@@ -237,11 +279,17 @@ def open_real_sources(run: StageRun, render_wh: tuple[int, int]):
     ranges (with SGBM proxy labels for the smn / e2e stages) mixed with the recipe's
     SVS-Synth sets; held out are the real pairs' last frames (scored against proxies)."""
     r = run.recipe
-    labels = r.stage != "vsn"
+    labels = r.stage != "vsn" or r.vsn_disparity_weight > 0
+    if r.labels == "teacher" and run.teacher is None:
+        raise SVSError(f"{r.name} trains on teacher labels: give --teacher DIR (the teacher's disparity maps)")
+    teacher = run.teacher if r.labels == "teacher" else None
     proxy_cache = run.proxy_cache or run.out_dir / "proxy-cache"
     real_train = open_real_pairs(run.root, "train", labels, proxy_cache, flip=r.flip_swap,
-                                 balance=r.sequence_balance)
-    real_val = open_real_pairs(run.root, "val", labels, proxy_cache)
+                                 balance=r.sequence_balance, teacher=teacher)
+    real_val = open_real_pairs(run.root, "val", labels, proxy_cache, teacher=teacher)
+    if run.val_roots:
+        real_val = ConcatSource([real_val, open_real_pairs(run.val_roots, "all", labels, proxy_cache,
+                                                           teacher=teacher)])
     parts, repeats = [real_train], [r.real_repeat]
     for data, num in r.mix:
         if data not in SYNTH_MODES:
@@ -271,11 +319,14 @@ def run_stage(run: StageRun, info: DistInfo | None = None) -> Path:
         source = open_source(r.data, run.root, render_wh, r.num_scenes, gt_depth=run.gt_depth)
         train_source, val_source, held_out = open_val_source(r.data, source, run.root, render_wh, r.val_scenes)
     sparse = r.data in SPARSE_DATA
+    canonical = canonical_camera(*cfg.smn_size_wh) if cfg.canonical else None
     train_set = stage_dataset(r.stage, train_source, cfg.vsn_size_wh, cfg.smn_size_wh, r.data,
-                              crop_wh=r.crop_wh, photometric=r.augment, crop_jitter=r.crop_jitter)
-    val_set = stage_dataset(r.stage, val_source, cfg.vsn_size_wh, cfg.smn_size_wh, r.data)
-    step_fn = {"vsn": lambda: vsn_step, "smn": lambda: make_smn_step(r, sparse),
-               "e2e": lambda: make_e2e_step(r, sparse)}[r.stage]()
+                              crop_wh=r.crop_wh, photometric=r.augment, crop_jitter=r.crop_jitter,
+                              canonical=canonical, fov_crop=r.fov_crop)
+    val_set = stage_dataset(r.stage, val_source, cfg.vsn_size_wh, cfg.smn_size_wh, r.data, canonical=canonical)
+    step_fn = {"vsn": lambda: make_canonical_vsn_step(r) if cfg.canonical else vsn_step,
+               "smn": lambda: make_smn_step(r, sparse),
+               "e2e": lambda: make_e2e_step(r, sparse, cfg.canonical)}[r.stage]()
     workers = r.num_workers if run.num_workers is None else run.num_workers
     if r.data in SYNTH_MODES and run.root is None and run.num_workers is None:
         workers = max(workers, 2)  # rendering on the fly: keep it off the training thread
@@ -333,7 +384,8 @@ def run_recipe(preset: str, out_dir: Path, root: Path | None = None, seed: int =
                steps: int | None = None, batch_size: int | None = None, lr: float | None = None,
                num_scenes: int | None = None, num_workers: int | None = None, progress: bool = True,
                real_roots: list[Path] | None = None, ckpt_every: int | None = None,
-               ckpt_minutes: float | None = None) -> list[Path]:
+               ckpt_minutes: float | None = None, teacher: Path | None = None,
+               val_roots: list[Path] | None = None, imagenet: Path | None = None) -> list[Path]:
     """All stages of ``preset``'s recipe into OUT/<stage name>. With ``resume``, finished
     stages are skipped and the interrupted one continues from its OUT/runs/<name>/last.
     The ``real-pairs`` stages run only with ``real_roots`` (folders of rectified pairs)."""
@@ -380,9 +432,11 @@ def run_recipe(preset: str, out_dir: Path, root: Path | None = None, seed: int =
                        device=device, amp=amp,
                        rerun_path=None if rerun_path is None else rerun_path.with_name(
                            f"{rerun_path.stem}-{s.name}{rerun_path.suffix or '.rrd'}"),
-                       vsn_from=str(done[s.vsn_from]) if s.vsn_from else None,
-                       smn_from=str(done[s.smn_from]) if s.smn_from else None,
-                       num_workers=num_workers, progress=progress)
+                       # an earlier stage of this recipe, else a shipped checkpoint's name
+                       vsn_from=str(done.get(s.vsn_from, s.vsn_from)) if s.vsn_from else None,
+                       smn_from=str(done.get(s.smn_from, s.smn_from)) if s.smn_from else None,
+                       num_workers=num_workers, progress=progress, teacher=teacher, val_roots=val_roots,
+                       imagenet=imagenet)
         done[s.name] = run_stage(run, info)
     return list(done.values())
 
