@@ -146,6 +146,9 @@ class SVSPipeline:
         cameras = list(cameras) if cameras is not None else [None] * len(images)
         if len(cameras) != len(images):
             raise SVSError(f"got {len(cameras)} cameras for {len(images)} images")
+        if self.config.canonical:
+            return [self._predict_canonical(im, None if rights is None else rights[i], cameras[i], mode)
+                    for i, im in enumerate(images)]
 
         (w, h), (sw, sh) = self.config.vsn_size_wh, self.config.smn_size_wh
         left_vsn = to_tensor([resize_rgb(im, w, h) for im in images], self.device)
@@ -202,6 +205,67 @@ class SVSPipeline:
         for p in preds:
             p.timings_ms = dict(timings)
         return preds
+
+    def _run_networks(self, mode: str, left_vsn: torch.Tensor, left_smn: torch.Tensor | None,
+                      right_smn: torch.Tensor | None) -> tuple[dict, dict | None]:
+        """(VSN outputs, SMN outputs or None) of one batch, on the pipeline's backend."""
+        if self.runner is not None:
+            return self._run_graph(mode, left_vsn, left_smn, right_smn)
+        with torch.inference_mode():
+            vsn_out = self.model.synthesize(left_vsn)
+            if mode == "prob_disp":
+                return vsn_out, None
+            if mode == "svs":
+                right_smn = self.model.upsample(vsn_out["right"])
+            return vsn_out, self.model.match(left_smn, right_smn)
+
+    def _predict_canonical(self, image: np.ndarray, right: np.ndarray | None, camera: Camera | None,
+                           mode: str) -> Prediction:
+        """One frame through the canonical camera (``svs_model.canonical``): warped into the
+        (grown) canonical frame, the networks run there, the disparity mapped back to the
+        image's pixels and to the image's own camera (focal and baseline)."""
+        from svs_model.canonical import assumed_camera, canonical_camera, canonical_warp, unwarp_map, warp_image
+
+        t0 = time.perf_counter()
+        ih, iw = image.shape[:2]
+        if camera is not None and (camera.width, camera.height) != (iw, ih):
+            camera = camera.resized(iw, ih)
+        geo = camera if camera is not None else assumed_camera(iw, ih)
+        canonical = canonical_camera(*self.config.smn_size_wh)
+        warp = canonical_warp(geo, canonical, extend=True)
+        fw, fh = warp.frame_wh
+        s = self.config.smn_scale
+        frame = warp_image(image, warp)
+        left_vsn = to_tensor([resize_rgb(frame, fw // s, fh // s)], self.device)
+        left_smn = to_tensor([frame], self.device) if mode != "prob_disp" else None
+        right_smn = to_tensor([warp_image(right, warp)], self.device) if mode == "stereo_gt_right" else None
+        t1 = time.perf_counter()
+        vsn_out, smn_out = self._run_networks(mode, left_vsn, left_smn, right_smn)
+        t2 = time.perf_counter()
+        prob = vsn_out["prob"][0].float().cpu().numpy()
+        prob_disp = vsn_out["prob_disparity"][0, 0].float().cpu().numpy()
+        warp_vsn = warp.scaled(1 / s)
+        if smn_out is None:
+            net_disp, net_warp, pyramid = prob_disp, warp_vsn, []
+        else:
+            net_disp, net_warp = smn_out["disparity"][0, 0].float().cpu().numpy(), warp
+            pyramid = [lvl[0, 0].float().cpu().numpy() for lvl in smn_out["pyramid"]]
+        # Frame pixels at the networks' baseline -> the image's pixels at its own baseline:
+        # d = d_frame / sx * B / B_net (mono renders the canonical baseline; stereo on a real
+        # right view already sees the image's).
+        baseline_net = geo.baseline_m if mode == "stereo_gt_right" else canonical.baseline_m
+        disparity_px = unwarp_map(net_disp, net_warp) / net_warp.sx * (geo.baseline_m / baseline_net)
+        if mode == "stereo_gt_right":
+            right_view = resize_rgb(warp_image(right, warp), fw // s, fh // s)
+        else:
+            right_view = to_uint8_rgb(vsn_out["right"])[0]
+        depth_m = None if camera is None else disparity_to_depth(disparity_px, camera.fx, camera.baseline_m)
+        t3 = time.perf_counter()
+        return Prediction(image=image, right_view=right_view, prob_volume=prob, prob_disparity=prob_disp,
+                          disparity_px=disparity_px.astype(np.float32), pyramid=pyramid, camera=camera,
+                          depth_m=depth_m, mode=mode, net_size_wh=(fw // s, fh // s), net_warp=warp_vsn,
+                          timings_ms={"preprocess": (t1 - t0) * 1e3, "networks": (t2 - t1) * 1e3,
+                                      "postprocess": (t3 - t2) * 1e3, "total": (t3 - t0) * 1e3})
 
     def _run_graph(self, mode: str, left_vsn: torch.Tensor, left_smn: torch.Tensor | None,
                    right_smn: torch.Tensor | None) -> tuple[dict, dict | None]:

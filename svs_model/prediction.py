@@ -40,6 +40,9 @@ class Prediction:
         mode: one of ``MODES``.
         net_size_wh: (w, h) of the VSN input; the SMN ran at 2x that.
         timings_ms: wall time per stage.
+        net_warp: canonical presets: the ``svs_model.canonical.CanonicalWarp`` from the
+            image's pixels to the VSN's frame (``right_view``, ``prob_volume`` and
+            ``prob_disparity`` live in that frame); None: the whole image was resized.
     """
 
     image: np.ndarray
@@ -53,6 +56,15 @@ class Prediction:
     mode: str = "svs"
     net_size_wh: tuple[int, int] = (0, 0)
     timings_ms: dict = field(default_factory=dict)
+    net_warp: object | None = None
+
+    def net_xy(self, x: float, y: float) -> tuple[float, float]:
+        """Image pixel (x, y) -> (x, y) in the VSN's frame (the volume's pixels)."""
+        if self.net_warp is not None:
+            return self.net_warp.sx * x + self.net_warp.tx, self.net_warp.sy * y + self.net_warp.ty
+        h, w = self.image.shape[:2]
+        nw, nh = self.prob_volume.shape[2], self.prob_volume.shape[1]
+        return (x + 0.5) * nw / w - 0.5, (y + 0.5) * nh / h - 0.5
 
     @property
     def num_disparities(self) -> int:

@@ -30,12 +30,12 @@ from torch.utils.data import Dataset
 from svs_model.camera import KITTI_SIZE_WH, Camera
 from svs_model.data.augment import (
     PAPER_E2E_WH,
-    random_crop,
     PAPER_VSN_BASE_SCALE,
     PAPER_VSN_WH,
     e2e_augment,
     flip_swap,
     photometric_augment,
+    random_crop,
     resize_sample,
     smn_augment,
     vsn_augment,
