@@ -224,7 +224,13 @@ class SVSPipeline:
         """One frame through the canonical camera (``svs_model.canonical``): warped into the
         (grown) canonical frame, the networks run there, the disparity mapped back to the
         image's pixels and to the image's own camera (focal and baseline)."""
-        from svs_model.canonical import assumed_camera, canonical_camera, canonical_warp, unwarp_map, warp_image
+        from svs_model.canonical import (
+            assumed_camera,
+            canonical_camera,
+            canonical_warp,
+            unwarp_map,
+            warp_image,
+        )
 
         t0 = time.perf_counter()
         ih, iw = image.shape[:2]
