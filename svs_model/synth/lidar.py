@@ -1,6 +1,8 @@
 """A simulated Velodyne HDL-64E for SVS-Synth: 64 rings from +2 to -24.8 degrees, mounted
-as on KITTI's car (1.73 m above the road, 0.27 m behind the left camera), cast against the
-same primitives as the cameras so its points land exactly on the rendered depth."""
+as on KITTI's car (level, 0.08 m above and 0.27 m behind the left camera: 1.73 m above the
+road on KITTI's rig), cast against the same primitives as the cameras so its points land
+exactly on the rendered depth. The sweep is cast in the level frame the world lives in; a
+pitched camera only changes ``tr_velo_to_cam``."""
 
 from __future__ import annotations
 
@@ -24,23 +26,32 @@ _RY = np.array([[np.cos(_TILT_Y), 0, np.sin(_TILT_Y)], [0, 1, 0], [-np.sin(_TILT
 VELO_ORIGIN_IN_CAM = np.array([0.0, -0.08, -0.27])
 
 
-def tr_velo_to_cam() -> np.ndarray:
-    """(4,4) float64 rigid transform from the Velodyne frame to the left camera frame."""
+def tr_velo_to_cam(level_from_cam: np.ndarray | None = None) -> np.ndarray:
+    """(4,4) float64 rigid transform from the Velodyne frame to the left camera frame.
+
+    ``level_from_cam``: (3,3) rotation of a pitched camera (``Rig.rotation``); None = a
+    level camera, where the camera frame is the level frame.
+    """
     tr = np.eye(4)
     tr[:3, :3] = _RX @ _RY @ _AXES
     tr[:3, 3] = VELO_ORIGIN_IN_CAM
+    if level_from_cam is not None:
+        cam_from_level = np.eye(4)
+        cam_from_level[:3, :3] = np.asarray(level_from_cam, np.float64).T
+        tr = cam_from_level @ tr
     return tr
 
 
-def scan(world: World, azimuth_step_deg: float = AZIMUTH_STEP_DEG) -> np.ndarray:
-    """One sweep of the front sector.
+def scan(world: World, azimuth_step_deg: float = AZIMUTH_STEP_DEG,
+         azimuth_half_range_deg: float = AZIMUTH_HALF_RANGE_DEG) -> np.ndarray:
+    """One sweep of the front sector, azimuths within +-``azimuth_half_range_deg``.
 
     Returns:
         (N, 4) float32 points in the Velodyne frame: x, y, z (metres), reflectance in [0, 1].
         Rays that hit nothing within MAX_RANGE_M (sky) give no point.
     """
-    tr = tr_velo_to_cam()
-    azimuth = np.arange(-AZIMUTH_HALF_RANGE_DEG, AZIMUTH_HALF_RANGE_DEG, azimuth_step_deg)
+    tr = tr_velo_to_cam()  # the level frame: where the world's primitives are
+    azimuth = np.arange(-azimuth_half_range_deg, azimuth_half_range_deg, azimuth_step_deg)
     rays = LidarRays(tr[:3, 3], tr[:3, :3], RING_ELEVATION_DEG, azimuth)
     t, ids, _windows = cast(rays, world.primitives)
     hit = t <= MAX_RANGE_M

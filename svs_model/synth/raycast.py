@@ -190,15 +190,19 @@ class RayGrid:
 
 
 class PinholeRays(RayGrid):
-    """One ray per pixel centre of ``camera`` from ``origin``; dz = 1 so t is the depth Z.
+    """One ray per pixel centre of ``camera`` from ``origin``; the camera-frame direction
+    has z = 1, so t is the depth Z (camera z).
 
     ``dx_map`` (H, W) replaces the per-column directions (used to aim each left pixel's
     ray from the right camera at its 3D point); ``col_slack`` widens windows to the right
     by that many columns, since such a ray at column u looks at right-image column <= u.
+    ``pitch_rad`` (> 0 = looking down) tilts the camera about x: directions and origin are
+    then in the level frame the world lives in (see ``synth.rig``). A pitch about x keeps
+    dx per column and makes dy, dz per row, so the grids stay broadcastable.
     """
 
     def __init__(self, camera: Camera, origin, dx_map: np.ndarray | None = None,
-                 col_slack: int = 0):
+                 col_slack: int = 0, pitch_rad: float = 0.0):
         self.camera = camera
         self.origin = np.asarray(origin, np.float64)
         h, w = camera.height, camera.width
@@ -208,8 +212,17 @@ class PinholeRays(RayGrid):
         self.dx = (((u - camera.cx) / camera.fx)[None, :]).astype(np.float32)
         if dx_map is not None:
             self.dx = np.asarray(dx_map, np.float32)
-        self.dy = (((v - camera.cy) / camera.fy)[:, None]).astype(np.float32)
-        self.dz = np.ones((1, 1), np.float32)
+        y_cam = ((v - camera.cy) / camera.fy)[:, None]
+        self.pitch_rad = float(pitch_rad)
+        if self.pitch_rad == 0.0:  # today's exact arithmetic (and the cheap (1, 1) dz)
+            self.dy = y_cam.astype(np.float32)
+            self.dz = np.ones((1, 1), np.float32)
+            self._level_from_cam = None
+        else:  # level <- camera: (x, y, 1) -> (x, c y + s, c - s y)
+            c, s = np.cos(self.pitch_rad), np.sin(self.pitch_rad)
+            self.dy = (c * y_cam + s).astype(np.float32)
+            self.dz = (c - s * y_cam).astype(np.float32)
+            self._level_from_cam = np.array([[1.0, 0.0, 0.0], [0.0, c, s], [0.0, -s, c]])  # level <- camera
         self.col_slack = int(col_slack)
 
     def window(self, corners: np.ndarray | None) -> Window | None:
@@ -217,6 +230,8 @@ class PinholeRays(RayGrid):
         if corners is None:
             return self.full_window()
         rel = corners - self.origin
+        if self._level_from_cam is not None:
+            rel = rel @ self._level_from_cam  # row vectors: camera = R^T @ level
         z = rel[:, 2]
         if (z <= EPS_T).all():
             return None

@@ -8,10 +8,11 @@
 - sceneflow: OUT/frames_cleanpass/TRAIN/A/SSSS/{left,right}/FFFF.png,
   OUT/disparity/TRAIN/A/SSSS/{left,right}/FFFF.pfm (10 frames a sequence), OUT/camera.json.
 
-The synthetic rig: cameras 0/2 are the left view and 1/3 the right one, so
+The synthetic rig (``SynthOptions.rig``): cameras 0/2 are the left view and 1/3 the right one, so
 P_rect_02 = [K | 0] and P_rect_03 = [K | -fx B]. R_rect_00 is a small fixed rotation
 (and Tr_velo_to_cam is stored pre-multiplied by its inverse), so a reader that forgets
-R_rect_00 misplaces the LiDAR, as it would on real KITTI.
+R_rect_00 misplaces the LiDAR, as it would on real KITTI. A rig drawn per scene
+(``rig="varied"``) needs a calibration per scene: only kitti2015 has one.
 """
 
 from __future__ import annotations
@@ -29,6 +30,7 @@ from tqdm import tqdm
 from svs_model.camera import Camera
 from svs_model.errors import SVSError
 from svs_model.io_utils import atomic_path, write_image_rgb, write_kitti_disparity, write_pfm
+from svs_model.synth.rig import resolve_rig
 from svs_model.synth.scene import MODES, SynthOptions, SynthScene, render_scene
 
 LAYOUTS = ("kitti-raw", "kitti2015", "sceneflow")
@@ -207,14 +209,20 @@ def write_layout(out: Path, num: int, seed: int, size_wh, layout: str, mode: str
     opts = options or SynthOptions()
     if layout == "kitti-raw" and not opts.lidar:
         raise SVSError("synth options: the kitti-raw layout needs lidar=True (its depth is the Velodyne scan)")
+    resolve_rig(opts.rig, 0, w, h, mode)  # a bad rig fails here, before anything is written
+    if opts.rig == "varied" and layout != "kitti2015":
+        raise SVSError(f"synth options: the {layout} layout holds one camera for all scenes; "
+                       "rig='varied' needs the kitti2015 layout (a calibration per scene)")
     out = Path(out)
     clean_stale(out)
     writer = _WRITERS[layout]
     lefts, calib, split_lines = [], None, []
     for i in tqdm(range(num), desc=f"svs synth {layout}", unit="pair", disable=not progress):
         scene = render_scene(scene_seed(seed, i), w, h, mode, opts)
-        if calib is None:
+        first = calib is None
+        if first or layout == "kitti2015":  # kitti2015 writes each scene's own calibration
             calib = kitti_calibration(scene.camera, scene.tr_velo_to_cam)
+        if first:
             if layout == "kitti-raw":
                 _write_text(out / RAW_DATE / "calib_cam_to_cam.txt", cam_to_cam_text(scene.camera, calib))
                 _write_text(out / RAW_DATE / "calib_velo_to_cam.txt", velo_to_cam_text(calib))
