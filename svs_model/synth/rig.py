@@ -59,6 +59,10 @@ class Rig:
     pitch_rad: float = 0.0
     fy_px: float | None = None
 
+    def __post_init__(self) -> None:
+        if self.fy_px is not None and self.fy_px == self.fx_px:  # one spelling of square pixels
+            object.__setattr__(self, "fy_px", None)
+
     @property
     def fy(self) -> float:
         """The vertical focal length in pixels (``fx_px`` for square pixels)."""
