@@ -2,17 +2,18 @@
 
 ``render_scene(seed, width, height, mode)`` ray-casts a random world (``driving``: a
 street seen from KITTI's camera, or from a rig drawn per scene; ``flying``:
-FlyingThings3D-like floating shapes) into a rectified stereo pair, with depth and disparity for both views, the left view's occlusion
-and object maps, and a simulated Velodyne sweep. Imperfections real cameras have (noise,
-gain difference, blur, low-texture and reflective surfaces) are on by default and each is
-a knob of ``SynthOptions``; none of them changes the ground truth.
+FlyingThings3D-like floating shapes) into a rectified stereo pair, with depth and
+disparity for both views, the left view's occlusion and object maps, and a simulated
+Velodyne sweep. Imperfections real cameras have (noise, gain difference, blur,
+low-texture and reflective surfaces) are on by default and each is a knob of
+``SynthOptions``; none of them changes the ground truth.
 
 Conventions: the left camera is the world origin (x right, y down, z forward, metres);
 the right camera is translated by +baseline along x. A pitched rig (``synth.rig``) tilts
-both cameras together about x, so the pair stays rectified and depth is camera z. disparity_left(u, v) = fx * B / Z;
-the left pixel (u, v) shows up in the right view at (u - disparity_left, v), and the
-right pixel (u, v) in the left view at (u + disparity_right, v). Sky: depth inf,
-disparity 0.
+both cameras together about x, so the pair stays rectified and depth Z is camera z.
+disparity_left(u, v) = fx * B / Z; the left pixel (u, v) shows up in the right view at
+(u - disparity_left, v), and the right pixel (u, v) in the left view at
+(u + disparity_right, v). Sky: depth inf, disparity 0.
 """
 
 from __future__ import annotations

@@ -2,11 +2,13 @@
 
 Two generators, both pure functions of a numpy Generator:
 - ``driving_world``: a road (lanes, lane marks, sidewalks), facades at the sides, cars,
-  poles and trees, a camera 1.65 m above the road (KITTI's height).
+  poles and trees, the camera a given height above the road (KITTI's: 1.65 m).
 - ``flying_world``: random boxes and spheres floating in front of a textured plane
   (FlyingThings3D-like), with disparities spread like the driving world's at one width.
 Every draw of the generators happens whatever the rendering options, so the geometry of a
-seed never depends on them. Frame: the left camera's (x right, y down, z forward), metres.
+seed never depends on them. Frame: the left camera's, level (x right, y down along
+gravity, z forward; a pitched camera looks at it through rotated rays, see ``synth.rig``),
+metres.
 """
 
 from __future__ import annotations
