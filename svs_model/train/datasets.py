@@ -71,8 +71,9 @@ def check_train_seeds(first: int, count: int) -> None:
 # ----------------------------------------------------------------------------- SVS-Synth cache
 
 
-def scene_cache_path(cache_dir: Path, mode: str, seed: int, size_wh: tuple[int, int]) -> Path:
-    return Path(cache_dir) / f"{mode}_{size_wh[0]}x{size_wh[1]}_v{CACHE_VERSION}" / f"{seed:08d}.npz"
+def scene_cache_path(cache_dir: Path, mode: str, seed: int, size_wh: tuple[int, int], rig: str = "kitti") -> Path:
+    kind = mode if rig == "kitti" else f"{mode}-{rig}"  # KITTI-rig caches keep their names
+    return Path(cache_dir) / f"{kind}_{size_wh[0]}x{size_wh[1]}_v{CACHE_VERSION}" / f"{seed:08d}.npz"
 
 
 def _camera_array(cam: Camera) -> np.ndarray:
@@ -84,14 +85,16 @@ def _camera_from_array(a: np.ndarray) -> Camera:
     return Camera(fx, fy, cx, cy, b, int(w), int(h))
 
 
-def render_sample(mode: str, seed: int, size_wh: tuple[int, int]) -> StereoSample:
-    """One SVS-Synth scene as a StereoSample (dense disparity; the sky is invalid)."""
+def render_sample(mode: str, seed: int, size_wh: tuple[int, int], rig: str = "kitti") -> StereoSample:
+    """One SVS-Synth scene as a StereoSample (dense disparity; the sky is invalid). rig:
+    ``kitti`` (KITTI's camera) or ``varied`` (a rig drawn per scene, ``synth.rig``)."""
     from svs_model.synth.scene import SynthOptions, render_scene, scene_to_sample
 
     # No Velodyne sweep: training uses the dense disparity.
-    scene = render_scene(seed, width=size_wh[0], height=size_wh[1], mode=mode, options=SynthOptions(lidar=False))
+    scene = render_scene(seed, width=size_wh[0], height=size_wh[1], mode=mode,
+                         options=SynthOptions(lidar=False, rig=rig))
     sample = scene_to_sample(scene)
-    sample.meta = {**sample.meta, "dataset": f"synth-{mode}", "seed": seed}
+    sample.meta = {**sample.meta, "dataset": f"synth-{mode}", "seed": seed, "rig": rig}
     return sample
 
 
@@ -123,16 +126,16 @@ def read_scene_npz(path: Path, source_id: str = "") -> StereoSample:
                         meta={"dataset": "synth-cache", "path": str(path)})
 
 
-def _render_to_cache(args: tuple[str, int, tuple[int, int], str]) -> str:
-    mode, seed, size_wh, cache_dir = args
-    path = scene_cache_path(Path(cache_dir), mode, seed, size_wh)
+def _render_to_cache(args: tuple[str, int, tuple[int, int], str, str]) -> str:
+    mode, seed, size_wh, cache_dir, rig = args
+    path = scene_cache_path(Path(cache_dir), mode, seed, size_wh, rig)
     if not path.is_file():
-        write_scene_npz(path, render_sample(mode, seed, size_wh))
+        write_scene_npz(path, render_sample(mode, seed, size_wh, rig))
     return str(path)
 
 
 def render_cache(cache_dir: Path, mode: str, seeds: Sequence[int], size_wh: tuple[int, int],
-                 workers: int | None = None, progress: bool = True) -> list[Path]:
+                 workers: int | None = None, progress: bool = True, rig: str = "kitti") -> list[Path]:
     """Render the missing scenes of ``seeds`` into ``cache_dir`` (one npz each), in parallel.
 
     workers: processes (default: the CPU count). Spawned, not forked, so the parent's torch
@@ -140,10 +143,10 @@ def render_cache(cache_dir: Path, mode: str, seeds: Sequence[int], size_wh: tupl
     """
     from tqdm import tqdm
 
-    todo = [s for s in seeds if not scene_cache_path(cache_dir, mode, s, size_wh).is_file()]
+    todo = [s for s in seeds if not scene_cache_path(cache_dir, mode, s, size_wh, rig).is_file()]
     if todo:
         workers = max(1, min(workers or os.cpu_count() or 1, len(todo)))
-        jobs = [(mode, s, tuple(size_wh), str(cache_dir)) for s in todo]
+        jobs = [(mode, s, tuple(size_wh), str(cache_dir), rig) for s in todo]
         bar = tqdm(total=len(todo), desc=f"render {mode} {size_wh[0]}x{size_wh[1]}", unit="scene",
                    disable=not progress)
         if workers == 1:
@@ -155,7 +158,7 @@ def render_cache(cache_dir: Path, mode: str, seeds: Sequence[int], size_wh: tupl
                 for _ in pool.map(_render_to_cache, jobs, chunksize=4):
                     bar.update(1)
         bar.close()
-    return [scene_cache_path(cache_dir, mode, s, size_wh) for s in seeds]
+    return [scene_cache_path(cache_dir, mode, s, size_wh, rig) for s in seeds]
 
 
 class SynthSource:
@@ -166,14 +169,18 @@ class SynthSource:
     """
 
     def __init__(self, mode: str, num: int, size_wh: tuple[int, int], first_seed: int = 0,
-                 cache_dir: Path | None = None):
+                 cache_dir: Path | None = None, rig: str = "kitti"):
         if mode not in ("driving", "flying"):
             raise SVSError(f"SVS-Synth mode must be driving or flying, got {mode!r}")
         if num < 1:
             raise SVSError(f"SVS-Synth: need at least one scene, got {num}")
+        if rig not in ("kitti", "varied"):
+            raise SVSError(f"SVS-Synth rig must be kitti or varied, got {rig!r}")
         self.mode, self.num, self.size_wh, self.first_seed = mode, num, tuple(size_wh), first_seed
         self.cache_dir = Path(cache_dir) if cache_dir is not None else None
-        self.ids = [f"synth-{mode}/{first_seed + i}" for i in range(num)]
+        self.rig = rig
+        tag = "" if rig == "kitti" else f"-{rig}"
+        self.ids = [f"synth-{mode}{tag}/{first_seed + i}" for i in range(num)]
 
     def __len__(self) -> int:
         return self.num
@@ -183,16 +190,16 @@ class SynthSource:
             raise IndexError(index)
         seed = self.first_seed + index
         if self.cache_dir is None:
-            return render_sample(self.mode, seed, self.size_wh)
-        path = scene_cache_path(self.cache_dir, self.mode, seed, self.size_wh)
+            return render_sample(self.mode, seed, self.size_wh, self.rig)
+        path = scene_cache_path(self.cache_dir, self.mode, seed, self.size_wh, self.rig)
         if not path.is_file():
-            write_scene_npz(path, render_sample(self.mode, seed, self.size_wh))
+            write_scene_npz(path, render_sample(self.mode, seed, self.size_wh, self.rig))
         return read_scene_npz(path, self.ids[index])
 
     def prerender(self, workers: int | None = None, progress: bool = True) -> None:
         if self.cache_dir is not None:
             render_cache(self.cache_dir, self.mode, range(self.first_seed, self.first_seed + self.num),
-                         self.size_wh, workers, progress)
+                         self.size_wh, workers, progress, self.rig)
 
 
 class SubsetSource:

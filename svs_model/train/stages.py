@@ -294,7 +294,8 @@ def open_real_sources(run: StageRun, render_wh: tuple[int, int]):
     for data, num in r.mix:
         if data not in SYNTH_MODES:
             raise SVSError(f"recipe {r.name}: mix entries must be synth-driving or synth-flying, got {data!r}")
-        parts.append(SynthSource(SYNTH_MODES[data], num, render_wh, 0, run.synth_cache or run.out_dir / "synth-cache"))
+        parts.append(SynthSource(SYNTH_MODES[data], num, render_wh, 0, run.synth_cache or run.out_dir / "synth-cache",
+                                 rig=r.synth_rig))
         repeats.append(1)
     return ConcatSource(parts, repeats), real_val, True
 
