@@ -106,6 +106,7 @@ def test_empty_folder_and_bad_calib(tmp_path):
 @pytest.mark.skipif(not REAL_TRAIN.is_dir(), reason="../shared/data/real-train not present")
 def test_shared_real_train_folder():
     ds = RealPairsDataset(REAL_TRAIN)
-    assert len(ds) == 125
+    # 112 Karlsruhe + 4 KITTI raw + 2 + 5 KITTI 2015 + 2 KITTI 2012 + 3 SID + 1 demo pair
+    assert len(ds) == 129
     val = RealPairsDataset(REAL_TRAIN, "val")
     assert all(i.startswith("karlsruhe") for i in val.ids)

@@ -130,15 +130,19 @@ def test_heldout_scores_take_each_part_from_its_checkpoint(tmp_path, capsys):
 
     root = _pair_folder(tmp_path / "pairs", n=3)
     cache = tmp_path / "proxy-cache"
-    a = heldout_scores("tiny-e2e", "tiny-e2e", [root], cache)
-    b = heldout_scores("tiny-vsn", "tiny-e2e", [root], cache)
-    assert a["n_pairs"] == b["n_pairs"] == 3
+    a = heldout_scores([root], cache, vsn_from="tiny-e2e", smn_from="tiny-e2e")
+    b = heldout_scores([root], cache, vsn_from="tiny-vsn", smn_from="tiny-e2e")
+    c = heldout_scores([root], cache, checkpoint="tiny-e2e")
+    assert a["n_pairs"] == b["n_pairs"] == 3 and a["labels"] == {"sgbm-proxy": 3}
     assert a["stereo_d1_pct"] == b["stereo_d1_pct"]  # the stereo score depends on the SMN only
-    assert a["vsn_psnr_db"] != b["vsn_psnr_db"] and a["mono_d1_pct"] != b["mono_d1_pct"]
-    assert 0 <= a["mono_d1_pct"] <= 100 and 5 < a["vsn_psnr_db"] < 60
+    assert a["mono_d1_pct"] != b["mono_d1_pct"]
+    assert c["mono_d1_pct"] == a["mono_d1_pct"] and c["stereo_epe_px"] == a["stereo_epe_px"]
+    assert 0 <= a["mono_d1_pct"] <= 100 and a["mono_epe_px"] > 0
     assert main(["--vsn", "tiny-e2e", "--smn", "tiny-e2e", "--root", str(tmp_path / "none"),
                  "--proxy-cache", str(cache)]) == 2
     assert capsys.readouterr().err.startswith("error: ")
+    assert main(["--vsn", "tiny-e2e", "--root", str(root), "--proxy-cache", str(cache)]) == 2
+    assert "go together" in capsys.readouterr().err
 
 
 def test_sqrt_balanced_indices_resample_small_sequences():

@@ -145,7 +145,9 @@ def selection_scaled(prob: torch.Tensor, image: torch.Tensor, ratio: torch.Tenso
     if bool((ratio == 1).all()):
         return selection(prob, image, padding)
     weights = baseline_ratio_weights(prob.shape[1], ratio)
-    return selection(torch.einsum("bdhw,bdk->bkhw", prob, weights).contiguous(), image, padding)
+    with torch.autocast(prob.device.type, enabled=False):  # autocast would make it bf16
+        rebinned = torch.einsum("bdhw,bdk->bkhw", prob, weights.to(prob.dtype))
+    return selection(rebinned.contiguous(), image, padding)
 
 
 def selection_export_form(prob: torch.Tensor, image: torch.Tensor, padding: str = "zeros") -> torch.Tensor:

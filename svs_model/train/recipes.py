@@ -279,7 +279,7 @@ def _width_probe() -> Recipe:
 
 RECIPES["small"] = _width_probe()
 
-MOBILE_SMN_STEPS, MOBILE_VSN_STEPS, MOBILE_E2E_STEPS = 2500, 1500, 600
+MOBILE_SMN_STEPS, MOBILE_VSN_STEPS, MOBILE_E2E_STEPS = 1500, 1000, 400
 
 # ``mobile``: the real-photo chain of issue 19. Every stage sees the canonical camera; the
 # real pairs carry the teacher's dense labels (``--teacher DIR``), SGBM proxies where a pair
@@ -297,11 +297,12 @@ RECIPES["mobile"] = Recipe(
                     labels="teacher", ckpt_every=100, log_every=20),
         # Mono: the ImageNet MobileNetV2 VSN, view synthesis plus the labels' disparity on its
         # softmax (a dense teacher is a far stronger signal than the view loss in a 2-core budget).
-        StageRecipe(name="mobile-real-vsn", stage="vsn", data="real-pairs", steps=MOBILE_VSN_STEPS, batch_size=8,
+        # Weight 10: the view loss in Caffe units starts near 54, the disparity L1 near 5 px.
+        StageRecipe(name="mobile-real-vsn", stage="vsn", data="real-pairs", steps=MOBILE_VSN_STEPS, batch_size=6,
                     optimizer=OptimizerRecipe(name="adam", lr=3e-4, milestones=(int(MOBILE_VSN_STEPS * 0.7),),
                                               warmup_steps=50),
                     grad_clip=10.0, mix=(("synth-driving", 300),), real_repeat=2, flip_swap=True,
-                    labels="teacher", vsn_disparity_weight=1.0, fov_crop=0.3, augment=0.5, imagenet_init=True,
+                    labels="teacher", vsn_disparity_weight=10.0, fov_crop=0.3, augment=0.5, imagenet_init=True,
                     synth_rig="varied", ckpt_every=100, log_every=20),
         # End to end, the teacher's disparity as the dense supervision of mono disparity.
         StageRecipe(name="mobile-real-e2e", stage="e2e", data="real-pairs", steps=MOBILE_E2E_STEPS, batch_size=2,
