@@ -31,6 +31,7 @@ from svs_model.train.datasets import (
     open_real_pairs,
     open_source,
     open_val_source,
+    real_roots,
     stage_dataset,
 )
 from svs_model.train.loop import (
@@ -49,6 +50,7 @@ from svs_model.train.losses import (
     view_synthesis_loss,
 )
 from svs_model.train.photometric import depth_hints_mask, reconstruction_loss, smoothness_loss
+from svs_model.train.provenance import real_pairs_provenance, weights_record
 from svs_model.train.recipes import StageRecipe, get_recipe, override
 
 VSN_PARTS = ("vsn",)
@@ -300,6 +302,16 @@ def open_real_sources(run: StageRun, render_wh: tuple[int, int]):
     return ConcatSource(parts, repeats), real_val, True
 
 
+def _root_record(root, data: str):
+    """``--root`` as the config records it: folder names for real pairs (their pairs are
+    listed by ``real_pairs_provenance``), the path as given otherwise."""
+    if root is None:
+        return None
+    if data == "real-pairs":
+        return [Path(p).name for p in real_roots(root)]
+    return [str(p) for p in root] if isinstance(root, list) else str(root)
+
+
 def run_stage(run: StageRun, info: DistInfo | None = None) -> Path:
     """Train one stage and write its checkpoint; returns the checkpoint folder."""
     r = run.recipe
@@ -347,9 +359,12 @@ def run_stage(run: StageRun, info: DistInfo | None = None) -> Path:
         metrics = evaluate_stage(r.stage, model, val_set, info.device, sparse)
         meta = {
             "step": result.step, "metrics": metrics, "wall_time_s": round(wall, 1),
-            "training_data": {"data": r.data, "root": ([str(p) for p in run.root] if isinstance(run.root, list)
-                                       else str(run.root) if run.root else None),
+            "training_data": {"data": r.data, "root": _root_record(run.root, r.data),
                               "num_samples": len(train_source), "val_samples": len(val_source),
+                              "real_pairs": (real_pairs_provenance(real_roots(run.root), run.val_roots, r.labels,
+                                                                   run.teacher)
+                                             if r.data == "real-pairs" else None),
+                              "synth_mix": [{"data": d, "scenes": n, "rig": r.synth_rig} for d, n in r.mix],
                               "val_held_out": held_out,
                               "sparse_gt": sparse, "render_size_wh": list(render_wh),
                               "gt_depth": run.gt_depth if r.data in ("kitti-raw", "kitti2015") else None},
@@ -358,6 +373,10 @@ def run_stage(run: StageRun, info: DistInfo | None = None) -> Path:
             "recipe": r.to_dict(), "seed": run.seed, "world_size": info.world_size,
             "device": info.device.type, "amp": run.amp, "final_loss": result.last_loss,
             "vsn_from": run.vsn_from, "smn_from": run.smn_from, "name": r.name,
+            "initial_weights": {
+                "vsn": weights_record(run.vsn_from) or ({"imagenet": weights_record(run.imagenet)}
+                                                        if r.stage == "vsn" and r.imagenet_init else None),
+                "smn": weights_record(run.smn_from)},
         }
         save_checkpoint(run.checkpoint_dir, model.cpu(), r.stage, meta)
         print(f"{r.name}: {result.step} steps in {wall:.0f} s, held-out {json.dumps(metrics)} -> "
