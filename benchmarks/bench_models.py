@@ -180,6 +180,9 @@ def main() -> None:
         "--skip-paper", action="store_true", help="skip the (slow, ~330M-parameter) paper preset"
     )
     parser.add_argument(
+        "--presets", default="tiny,mobile", help="the small presets to time (comma-separated)"
+    )
+    parser.add_argument(
         "--backends", default=",".join(installed_runtimes()),
         help="ONNX backends to time beside torch, comma-separated (default: those installed; '' = none)",
     )
@@ -196,8 +199,12 @@ def main() -> None:
     cv2.setNumThreads(args.threads)
     sw, sh = get_preset("tiny").smn_size_wh
     cv_fns = {**opencv_rows(sw, sh), **full_frame_rows(*KITTI_SIZE_WH)}
-    tiny_fns, info = model_rows("tiny", backends, precisions)
-    times = interleaved({**cv_fns, **tiny_fns}, args.repeats)
+    small_fns, info = {}, {}
+    for preset in (p for p in args.presets.split(",") if p):
+        fns, preset_info = model_rows(preset, backends, precisions)
+        small_fns.update(fns)
+        info.update(preset_info)
+    times = interleaved({**cv_fns, **small_fns}, args.repeats)
     if not args.skip_paper:
         paper_fns, paper_info = model_rows("paper", backends, precisions)
         info.update(paper_info)
@@ -234,6 +241,10 @@ def print_targets(times: dict[str, tuple[float, float]], sw: int, sh: int) -> No
 
     frame = f"{FRAME_WH[0]}x{FRAME_WH[1]}"
     sgbm, eval_sgbm = times[f"OpenCV StereoSGBM {sw}x{sh}"][0], times[f"svs eval's SGBM on the {frame} frame"][0]
+    mobile = fastest(f"mobile pipeline ({sw}x{sh} in)")
+    if mobile is not None:  # issue 19: the real-photo default within 2x SGBM at 640x192
+        print(f"\nissue 19: {mobile[0]} = {mobile[1] / sgbm:.2f} x SGBM {sw}x{sh} (target <= 2.00): "
+              f"{'met' if mobile[1] <= 2 * sgbm else 'missed'}")
     print("\ntargets (issue 14; the fastest row of each kind):")
     checks = [
         (fastest(f"tiny pipeline ({sw}x{sh} in)"), sgbm, 0.5, f"x SGBM {sw}x{sh}"),

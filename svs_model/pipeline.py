@@ -208,8 +208,9 @@ class SVSPipeline:
 
     def _run_networks(self, mode: str, left_vsn: torch.Tensor, left_smn: torch.Tensor | None,
                       right_smn: torch.Tensor | None) -> tuple[dict, dict | None]:
-        """(VSN outputs, SMN outputs or None) of one batch, on the pipeline's backend."""
-        if self.runner is not None:
+        """(VSN outputs, SMN outputs or None) of one batch, on the pipeline's backend. The
+        exported graphs have the config's sizes: a grown canonical frame runs in torch."""
+        if self.runner is not None and tuple(left_vsn.shape[-2:]) == self.config.vsn_size_wh[::-1]:
             return self._run_graph(mode, left_vsn, left_smn, right_smn)
         with torch.inference_mode():
             vsn_out = self.model.synthesize(left_vsn)

@@ -1,0 +1,81 @@
+"""Mono depth must not depend on the photo's focal length, crop or size (issue 19): the
+shipped canonical-camera checkpoint on one scene seen through two cameras."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from svs_model.camera import kitti_default_camera
+from svs_model.checkpoint import SHIPPED_DIR
+
+CHECKPOINT = "mobile-real-e2e"
+KITTI_LEFT = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "real" / "kitti2015"
+
+pytestmark = pytest.mark.skipif(not (SHIPPED_DIR / CHECKPOINT / "config.json").is_file(),
+                                reason=f"{CHECKPOINT} is not shipped")
+
+
+@pytest.fixture(scope="module")
+def pipe():
+    from svs_model.pipeline import load_pipeline
+
+    return load_pipeline(CHECKPOINT, preset=None)
+
+
+def _median_ratio(a: np.ndarray, b: np.ndarray) -> float:
+    both = np.isfinite(a) & np.isfinite(b) & (a > 0) & (b > 0) & (a < 80) & (b < 80)
+    assert both.mean() > 0.3
+    return float(np.median(a[both] / b[both]))
+
+
+def _photo() -> np.ndarray:
+    """A real KITTI frame when the shared data is there, else an SVS-Synth street at KITTI's size."""
+    from svs_model.io_utils import read_image_rgb
+
+    frames = sorted(KITTI_LEFT.rglob("image_2/*_10.png")) if KITTI_LEFT.is_dir() else []
+    if frames:
+        return read_image_rgb(frames[0])
+    from svs_model.synth.scene import render_scene
+
+    return render_scene(10_000_123).left
+
+
+def test_a_photo_and_its_centre_crop_give_the_same_depth(pipe):
+    img = _photo()
+    h, w = img.shape[:2]
+    cam = kitti_default_camera(w, h)
+    x0, y0, cw, ch = w // 5, h // 8, 3 * w // 5, 3 * h // 4
+    crop = np.ascontiguousarray(img[y0:y0 + ch, x0:x0 + cw])
+    full = pipe.predict(img, camera=cam).depth_m[y0:y0 + ch, x0:x0 + cw]
+    part = pipe.predict(crop, camera=cam.cropped(x0, y0, cw, ch)).depth_m
+    assert _median_ratio(part, full) == pytest.approx(1.0, abs=0.05)
+
+
+def test_one_scene_through_two_focal_lengths_gives_one_depth(pipe):
+    from svs_model.synth.rig import kitti_rig
+    from svs_model.synth.scene import SynthOptions, render_scene
+
+    w, h = 1242, 375
+    base = kitti_rig(w, h)
+    cx, cy = float(round(base.cx_px)), float(round(base.cy_px))
+    wide = replace_rig(base, cx, cy, base.fx_px)
+    tele = replace_rig(base, cx, cy, 1.5 * base.fx_px)
+    a = render_scene(10_000_321, w, h, options=SynthOptions(rig=wide))
+    b = render_scene(10_000_321, w, h, options=SynthOptions(rig=tele))
+    da = pipe.predict(a.left, camera=a.camera).depth_m
+    db = pipe.predict(b.left, camera=b.camera).depth_m
+    # pixel (x, y) of the 1.5 fx view shows what (cx + (x - cx) / 1.5, ...) of the other shows
+    ys, xs = np.mgrid[0:h, 0:w].astype(np.float32)
+    import cv2
+
+    da_at_b = cv2.remap(da.astype(np.float32), cx + (xs - cx) / 1.5, cy + (ys - cy) / 1.5, cv2.INTER_NEAREST)
+    assert _median_ratio(db, da_at_b) == pytest.approx(1.0, abs=0.05)
+
+
+def replace_rig(rig, cx: float, cy: float, fx: float):
+    from dataclasses import replace
+
+    return replace(rig, cx_px=cx, cy_px=cy, fx_px=fx, fy_px=None)
