@@ -22,6 +22,14 @@ MAX_PIXELS_ENV = "SVS_MAX_IMAGE_PIXELS"
 DEFAULT_MAX_PIXELS = 50_000_000
 
 
+class WriteError(SVSError):
+    """A file could not be written: ``path`` (the target) and ``reason`` (in words)."""
+
+    def __init__(self, path: str | os.PathLike, reason: str) -> None:
+        super().__init__(f"{path}: cannot write ({reason})")
+        self.path, self.reason = Path(path), reason
+
+
 @contextlib.contextmanager
 def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
     """Yield a temp path beside ``path``; rename it onto ``path`` only if the block succeeds.
@@ -45,9 +53,49 @@ def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
     try:
         yield tmp_path
         os.replace(tmp_path, path)
+    except OSError as e:  # a full disk, a quota, an I/O error: one line naming the target
+        raise WriteError(path, write_error_reason(e, path.parent)) from None
     finally:
         if tmp_path.exists():
             tmp_path.unlink()
+
+
+def write_error_reason(e: OSError, folder: str | os.PathLike) -> str:
+    """Why a write into ``folder`` failed, in words: the errno's text, or, for writers that
+    raise OSError without an errno (numpy's ``tofile``: "N requested and M written"), "no
+    space left on device" when the disk under ``folder`` is full."""
+    if e.strerror:
+        return e.strerror[0].lower() + e.strerror[1:]
+    try:
+        import shutil
+
+        if shutil.disk_usage(folder).free < 1 << 16:
+            return "no space left on device"
+    except OSError:
+        pass
+    return str(e) or type(e).__name__
+
+
+def check_path_length(path: str | os.PathLike, option: str, extra_bytes: int = 0) -> None:
+    """SVSError when ``path`` (made absolute, plus ``extra_bytes`` for the names that will be
+    made inside or beside it) is longer than the system allows (PATH_MAX), or one of its
+    components longer than NAME_MAX: the OS would refuse with "file name too long" only
+    after minutes of model work."""
+    full = os.fsencode(os.path.abspath(path))
+    try:
+        path_max = os.pathconf("/", "PC_PATH_MAX")
+        name_max = os.pathconf("/", "PC_NAME_MAX")
+    except (OSError, ValueError, AttributeError):  # no pathconf (Windows): Linux's limits
+        path_max, name_max = 4096, 255
+    total = len(full) + extra_bytes
+    if total >= path_max:
+        raise SVSError(f"{option}: the path is {len(full)} bytes long, too long for this system "
+                       f"(PATH_MAX {path_max} bytes, with the names of the files written there); "
+                       "pick a shorter one")
+    for part in full.split(b"/"):
+        if len(part) > name_max:
+            raise SVSError(f"{option}: a name in the path is {len(part)} bytes long, over this "
+                           f"system's limit of {name_max} (NAME_MAX): {os.fsdecode(part[:40])}...")
 
 
 def apply_default_mode(path: str | os.PathLike) -> None:
@@ -112,6 +160,32 @@ def check_image_pixels(path: Path) -> None:
                        f"above the {limit / 1e6:g} MP limit (raise it with ${MAX_PIXELS_ENV})")
 
 
+PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+PNG_IEND = b"\x00\x00\x00\x00IEND\xaeB`\x82"
+
+
+def check_png_bytes(path: Path, data: bytes) -> None:
+    """SVSError for a PNG that libpng would reject with a ``libpng error: ...`` line on
+    stderr (printed by libpng itself, before OpenCV returns): truncated (no IEND chunk at
+    the end) or with a damaged chunk (a CRC mismatch, found by PIL's verify, which reads
+    the chunks without decoding the pixels). Not a PNG: nothing to check."""
+    if data[:8] != PNG_SIGNATURE:
+        return
+    if PNG_IEND not in data[-4096:]:
+        raise SVSError(f"{path}: truncated PNG (no IEND chunk at the end)")
+    try:
+        import io
+
+        from PIL import Image
+    except ImportError:
+        return
+    try:
+        with Image.open(io.BytesIO(data)) as im:
+            im.verify()
+    except Exception as e:  # noqa: BLE001 - PIL raises SyntaxError, OSError, ... for a bad chunk
+        raise SVSError(f"{path}: damaged PNG ({str(e).strip() or type(e).__name__})") from None
+
+
 def read_image_rgb(path: str | os.PathLike) -> np.ndarray:
     """Read an 8- or 16-bit colour image as (H, W, 3) uint8 RGB (greyscale is replicated;
     16-bit keeps its top 8 bits). Refused: images above ``max_image_pixels()`` (checked from
@@ -126,6 +200,7 @@ def read_image_rgb(path: str | os.PathLike) -> np.ndarray:
     # end-of-image marker ourselves.
     if data[:2] == b"\xff\xd8" and b"\xff\xd9" not in data[-1024:]:
         raise SVSError(f"{path}: truncated JPEG (no end-of-image marker)")
+    check_png_bytes(path, data)
     img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED) if data else None
     if img is None or img.size == 0:
         raise SVSError(f"{path}: cannot decode image (unreadable or truncated)")
@@ -143,9 +218,23 @@ def read_image_rgb(path: str | os.PathLike) -> np.ndarray:
 
 def write_image_rgb(path: str | os.PathLike, image_rgb: np.ndarray) -> None:
     """Write (H, W, 3) uint8 RGB atomically (format from the suffix)."""
+    _write_encoded(path, np.ascontiguousarray(image_rgb[:, :, ::-1]), "image")
+
+
+def _write_encoded(path: str | os.PathLike, image: np.ndarray, what: str) -> None:
+    """Encode ``image`` (OpenCV channel order) in memory by the suffix of ``path``, then
+    write the bytes atomically: a full disk is then an OSError with its reason (which
+    ``atomic_path`` turns into one line), where cv2.imwrite only returns False after
+    printing a ``libpng error`` line of its own."""
+    suffix = Path(path).suffix.lower() or ".png"
+    try:
+        ok, buf = cv2.imencode(suffix, image)
+    except cv2.error:
+        ok, buf = False, None
+    if not ok:
+        raise SVSError(f"{path}: cannot encode {what} as {suffix}")
     with atomic_path(path) as tmp:
-        if not cv2.imwrite(str(tmp), np.ascontiguousarray(image_rgb[:, :, ::-1])):
-            raise SVSError(f"{path}: cannot write image")
+        tmp.write_bytes(buf.tobytes())
 
 
 def read_kitti_disparity(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray]:
@@ -170,9 +259,7 @@ def write_kitti_disparity(path: str | os.PathLike, disparity_px: np.ndarray) -> 
     """Write disparity as KITTI's 16-bit PNG (x 256, 0 = invalid; negative/NaN -> 0)."""
     d = np.nan_to_num(np.asarray(disparity_px, np.float64), nan=0.0, posinf=0.0, neginf=0.0)
     raw = np.clip(np.round(d * 256.0), 0, 65535).astype(np.uint16)
-    with atomic_path(path) as tmp:
-        if not cv2.imwrite(str(tmp), raw):
-            raise SVSError(f"{path}: cannot write disparity PNG")
+    _write_encoded(path, raw, "disparity PNG")
 
 
 def read_pfm(path: str | os.PathLike) -> np.ndarray:

@@ -46,7 +46,11 @@ def check_writable_file(path: Path, option: str) -> Path:
     """Fail early (before minutes of evaluation) when ``path`` cannot be written."""
     import os
 
+    from svs_model.io_utils import check_path_length
+
     path = Path(path)
+    # the temp file beside it is named ".<stem>.XXXXXXXX.tmp<suffix>": 14 bytes longer
+    check_path_length(path, option, extra_bytes=14)
     if path.is_dir():
         raise SVSError(f"{path}: {option} names a folder, expected a file path")
     parent = path.parent
@@ -68,11 +72,15 @@ def _can_create_in(folder: Path) -> bool:
         return False
 
 
-def check_writable_dir(path: Path, option: str) -> Path:
-    """Fail early when the output folder ``path`` cannot be created or written."""
+def check_writable_dir(path: Path, option: str, longest_name: int = 64) -> Path:
+    """Fail early when the output folder ``path`` cannot be created or written, or is so
+    long that a file of ``longest_name`` bytes in it would pass the system's path limit."""
     import os
 
+    from svs_model.io_utils import check_path_length
+
     path = Path(path)
+    check_path_length(path, option, extra_bytes=1 + longest_name)
     if path.exists() and not path.is_dir():
         raise SVSError(f"{path}: {option} exists and is not a folder")
     probe = path

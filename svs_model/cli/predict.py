@@ -42,29 +42,58 @@ def camera_for(image_wh: tuple[int, int], calib: Path | None, intrinsics: list[f
     return kitti_default_camera(width, height), note
 
 
+# the suffixes write_outputs adds to a stem (the longest one bounds the path length)
+OUTPUT_SUFFIXES = ("_disparity.npy", "_disparity.png", "_right_view.png", "_prob_volume.npy",
+                   "_prob_disparity.npy", "_depth.npy")
+# the staging folder of a frame inside --out: ".<stem>.XXXXXXXX.tmp/"
+STAGING_EXTRA = 15
+
+
 def write_outputs(out_dir: Path, stem: str, pred) -> list[Path]:
-    """The per-image files (all written atomically)."""
+    """The per-image files, all or none: each is written into a staging folder inside
+    ``out_dir`` and, once every one is complete, renamed into place (renames within one
+    file system need no space). On a failure (a full disk, say) the frame's files already
+    renamed are removed again, so ``out_dir`` never holds some of a frame's outputs only."""
+    import os
+    import shutil
+    import tempfile
+
     import numpy as np
 
     from svs_model.colormaps import colorize_disparity
-    from svs_model.io_utils import save_npy, write_image_rgb
+    from svs_model.io_utils import WriteError, save_npy, write_error_reason, write_image_rgb
 
-    paths = {
-        "disparity_npy": out_dir / f"{stem}_disparity.npy",
-        "disparity_png": out_dir / f"{stem}_disparity.png",
-        "right_view": out_dir / f"{stem}_right_view.png",
-        "prob_volume": out_dir / f"{stem}_prob_volume.npy",
-        "prob_disparity": out_dir / f"{stem}_prob_disparity.npy",
+    arrays = {
+        "_disparity.npy": pred.disparity_px.astype(np.float32),
+        "_disparity.png": colorize_disparity(pred.disparity_px),
+        "_right_view.png": pred.right_view,
+        "_prob_volume.npy": pred.prob_volume.astype(np.float16),
+        "_prob_disparity.npy": pred.prob_disparity.astype(np.float32),
     }
-    save_npy(paths["disparity_npy"], pred.disparity_px.astype(np.float32))
-    write_image_rgb(paths["disparity_png"], colorize_disparity(pred.disparity_px))
-    write_image_rgb(paths["right_view"], pred.right_view)
-    save_npy(paths["prob_volume"], pred.prob_volume.astype(np.float16))
-    save_npy(paths["prob_disparity"], pred.prob_disparity.astype(np.float32))
     if pred.depth_m is not None:
-        paths["depth"] = out_dir / f"{stem}_depth.npy"
-        save_npy(paths["depth"], pred.depth_m.astype(np.float32))
-    return list(paths.values())
+        arrays["_depth.npy"] = pred.depth_m.astype(np.float32)
+    try:
+        out_dir.mkdir(parents=True, exist_ok=True)
+        staging = Path(tempfile.mkdtemp(prefix=f".{stem}.", suffix=".tmp", dir=out_dir))
+    except OSError as e:
+        raise SVSError(f"{out_dir}: cannot write the outputs of {stem} ({write_error_reason(e, out_dir)})") from None
+    done: list[Path] = []
+    try:
+        for suffix, array in arrays.items():
+            (write_image_rgb if suffix.endswith(".png") else save_npy)(staging / f"{stem}{suffix}", array)
+        for suffix in arrays:
+            os.replace(staging / f"{stem}{suffix}", out_dir / f"{stem}{suffix}")
+            done.append(out_dir / f"{stem}{suffix}")
+    except (SVSError, OSError) as e:
+        for p in done:
+            p.unlink(missing_ok=True)
+        reason = (write_error_reason(e, out_dir) if isinstance(e, OSError)
+                  else e.reason if isinstance(e, WriteError) else str(e))
+        raise SVSError(f"{out_dir}: cannot write the outputs of {stem} ({reason}); none of its "
+                       "files were kept") from None
+    finally:
+        shutil.rmtree(staging, ignore_errors=True)
+    return done
 
 
 def predict(
@@ -87,6 +116,8 @@ def predict(
     Writes <stem>_disparity.npy/.png, <stem>_depth.npy, <stem>_right_view.png,
     <stem>_prob_volume.npy (float16, D x h x w) and <stem>_prob_disparity.npy to --out.
     """
+    import os
+
     from svs_model.cli import options
     from svs_model.io_utils import IMAGE_SUFFIXES, list_images, read_image_rgb
     from svs_model.prediction import MODES
@@ -110,9 +141,8 @@ def predict(
     stems = [p.stem for p in images]
     if len(set(stems)) != len(stems):
         raise SVSError("two input images share a file name stem; their outputs would collide")
-    if out.exists() and not out.is_dir():
-        raise SVSError(f"{out}: --out exists and is not a folder")
-    options.check_writable_dir(out, "--out")
+    longest = max(len(os.fsencode(stem)) for stem in stems) + max(map(len, OUTPUT_SUFFIXES))
+    options.check_writable_dir(out, "--out", longest_name=longest + STAGING_EXTRA)
     # fail on a bad file (unreadable, too large, too small) before loading the model
     lefts = [read_image_rgb(p) for p in images]
     right_images = [read_image_rgb(p) for p in rights]
@@ -136,7 +166,11 @@ def predict(
             raise SVSError(f"{rights[i]}: right view is {r.shape[1]}x{r.shape[0]}, "
                            f"left {path} is {left.shape[1]}x{left.shape[0]}")
         pred = pipe.predict(left, right=r, camera=cam, mode=mode)
-        write_outputs(out, path.stem, pred)
+        try:
+            write_outputs(out, path.stem, pred)
+        except SVSError as e:
+            done = f"; the outputs of the {i} image(s) before it are complete" if i else ""
+            raise SVSError(f"{e}{done}") from None
         d = pred.disparity_px
         typer.echo(f"{path.name}: disparity {d.min():.1f}..{d.max():.1f} px, "
                    f"{pred.timings_ms['total']:.0f} ms -> {out / path.stem}_*")
