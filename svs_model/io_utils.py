@@ -60,6 +60,36 @@ def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
             tmp_path.unlink()
 
 
+@contextlib.contextmanager
+def captured_native_stderr() -> Iterator[list[str]]:
+    """Redirect file descriptor 2 to a temp file within the block, so C/C++ libraries that
+    print to stderr themselves (open3d's RPly, OpenVINO's frontends) do not put lines before
+    our one ``error:`` line. Yields a list that holds the captured lines once the block
+    ends (the caller may quote them). Python's own ``sys.stderr`` is flushed first."""
+    import sys
+
+    lines: list[str] = []
+    try:
+        sink = tempfile.TemporaryFile()
+    except OSError:  # no temp space: drop the library's lines rather than fail
+        sink = open(os.devnull, "w+b")  # noqa: SIM115 - closed below
+    with sink:
+        sys.stderr.flush()
+        saved = os.dup(2)
+        os.dup2(sink.fileno(), 2)
+        try:
+            yield lines
+        finally:
+            sys.stderr.flush()
+            os.dup2(saved, 2)
+            os.close(saved)
+            try:
+                sink.seek(0)
+                lines.extend(sink.read().decode(errors="replace").splitlines())
+            except OSError:
+                pass
+
+
 def write_error_reason(e: OSError, folder: str | os.PathLike) -> str:
     """Why a write into ``folder`` failed, in words: the errno's text, or, for writers that
     raise OSError without an errno (numpy's ``tofile``: "N requested and M written"), "no

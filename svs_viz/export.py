@@ -17,7 +17,7 @@ import numpy as np
 from svs_model.camera import Camera
 from svs_model.errors import SVSError
 from svs_model.geometry import point_cloud
-from svs_model.io_utils import atomic_path
+from svs_model.io_utils import atomic_path, captured_native_stderr
 from svs_viz.panels import depth_panel
 
 CLOUD_SUFFIXES = (".ply", ".pcd")
@@ -101,10 +101,98 @@ def write_cloud(path: str | os.PathLike, cloud: Cloud) -> Path:
         raise SVSError(f"{path}: --out must end in .ply or .pcd")
     if len(cloud) == 0:
         raise SVSError(f"{path}: the cloud is empty (no pixel within the depth cap)")
+    pcd = _to_o3d(cloud)
     with atomic_path(path) as tmp:
-        if not o3d.io.write_point_cloud(str(tmp), _to_o3d(cloud), write_ascii=False):
-            raise SVSError(f"{path}: open3d could not write the cloud")
+        # RPly prints a line per failed value on a full disk: captured, the check below
+        # says it in one line
+        with captured_native_stderr():
+            ok = o3d.io.write_point_cloud(str(tmp), pcd, write_ascii=False)
+        # open3d returns True after a failed write (a full disk leaves a truncated .ply, a
+        # 0-byte .pcd): check the file itself before it is renamed into place
+        _check_written(path, tmp, ok, "cloud")
+        with captured_native_stderr():
+            back = o3d.io.read_point_cloud(str(tmp))
+        # a truncated .ply reads back with the header's count of points, zeros after the
+        # break: compare the values, not the count
+        same = (len(back.points) == len(cloud) and len(back.colors) == len(cloud)
+                and np.array_equal(np.asarray(back.points), np.asarray(pcd.points))
+                and np.array_equal(np.round(np.asarray(back.colors) * 255.0), cloud.colours.astype(np.float64)))
+        if not same:
+            raise SVSError(f"{path}: the written cloud does not read back as written "
+                           f"({_disk_hint(path) or 'a damaged file'})")
     return path
+
+
+GLB_COMPONENTS = {5121: np.uint8, 5123: np.uint16, 5125: np.uint32, 5126: np.float32}
+
+
+def read_glb(path: str | os.PathLike) -> tuple[np.ndarray | None, np.ndarray | None]:
+    """The first mesh primitive of a binary glTF: positions (N, 3) float32 and triangles
+    (M, 3) int32, or (None, None) when the file is not a complete .glb (truncated, a
+    length that disagrees with the header, a buffer shorter than its views). Reads the
+    buffer from the BIN chunk or, as open3d writes it, from a base64 data URI."""
+    import base64
+    import json
+    import struct
+
+    try:
+        data = Path(path).read_bytes()
+        magic, _version, length = struct.unpack_from("<4sII", data, 0)
+        if magic != b"glTF" or length != len(data):
+            return None, None
+        json_len, json_type = struct.unpack_from("<II", data, 12)
+        if json_type != 0x4E4F534A:  # "JSON"
+            return None, None
+        gltf = json.loads(data[20:20 + json_len])
+        buffer = gltf["buffers"][0]
+        if "uri" in buffer:
+            blob = base64.b64decode(buffer["uri"].split(",", 1)[1], validate=True)
+        else:
+            at = 20 + json_len
+            bin_len, _ = struct.unpack_from("<II", data, at)
+            blob = data[at + 8:at + 8 + bin_len]
+        if len(blob) != buffer["byteLength"]:
+            return None, None
+
+        def accessor(index: int) -> np.ndarray:
+            acc = gltf["accessors"][index]
+            view = gltf["bufferViews"][acc["bufferView"]]
+            dtype = np.dtype(GLB_COMPONENTS[acc["componentType"]])
+            width = {"SCALAR": 1, "VEC3": 3}[acc["type"]]
+            start = view.get("byteOffset", 0) + acc.get("byteOffset", 0)
+            stride = view.get("byteStride", dtype.itemsize * width)
+            if start + stride * (acc["count"] - 1) + dtype.itemsize * width > len(blob):
+                return None
+            rows = np.lib.stride_tricks.as_strided(
+                np.frombuffer(blob, np.uint8, offset=start), (acc["count"], dtype.itemsize * width),
+                (stride, 1), writeable=False)
+            return np.ascontiguousarray(rows).view(dtype).reshape(acc["count"], width)
+
+        prim = gltf["meshes"][0]["primitives"][0]
+        positions, indices = accessor(prim["attributes"]["POSITION"]), accessor(prim["indices"])
+    except (OSError, ValueError, KeyError, IndexError, TypeError, struct.error):
+        return None, None
+    if positions is None or indices is None or indices.size % 3:
+        return None, None
+    return positions.astype(np.float32), indices.reshape(-1, 3).astype(np.int32)
+
+
+def _check_written(path: Path, tmp: Path, ok: bool, what: str) -> None:
+    """SVSError unless the writer said yes and left a non-empty file at ``tmp``."""
+    size = tmp.stat().st_size if tmp.is_file() else 0
+    if not ok or size == 0:
+        raise SVSError(f"{path}: open3d could not write the {what} "
+                       f"({_disk_hint(path) or ('an empty file' if ok else 'the writer failed')})")
+
+
+def _disk_hint(path: Path) -> str:
+    """"no space left on device" when the disk under ``path`` is full, else ""."""
+    import shutil
+
+    try:
+        return "no space left on device" if shutil.disk_usage(path.parent).free < 1 << 16 else ""
+    except OSError:
+        return ""
 
 
 def read_cloud(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray]:
@@ -215,8 +303,18 @@ def write_mesh(path: str | os.PathLike, mesh: Mesh) -> Path:
     m.compute_vertex_normals()
     with atomic_path(path) as tmp:
         # atomic_path's temp name must keep the suffix: open3d picks the format from it
-        if not o3d.io.write_triangle_mesh(str(tmp), m, write_ascii=False, compressed=False,
-                                          write_vertex_normals=True, write_vertex_colors=True,
-                                          print_progress=False):
-            raise SVSError(f"{path}: open3d could not write the mesh")
+        with captured_native_stderr():
+            ok = o3d.io.write_triangle_mesh(str(tmp), m, write_ascii=False, compressed=False,
+                                            write_vertex_normals=True, write_vertex_colors=True,
+                                            print_progress=False)
+        _check_written(path, tmp, ok, "mesh")  # its True is no proof (see write_cloud)
+        positions, triangles = read_glb(tmp)
+        # glTF stores float32 positions: compare with the float32 of what was written
+        same = (positions is not None and positions.shape == (len(mesh.vertices), 3)
+                and triangles.shape == mesh.triangles.shape
+                and np.array_equal(triangles, mesh.triangles)
+                and np.array_equal(positions, np.asarray(m.vertices).astype(np.float32)))
+        if not same:
+            raise SVSError(f"{path}: the written mesh does not read back as written "
+                           f"({_disk_hint(path) or 'a damaged file'})")
     return path
