@@ -246,8 +246,11 @@ class OnnxRunner:
             export_onnx(self.model, path, mode=mode, checkpoint=self.label,
                         digest=self.expected["weights_sha256"])
         except SVSError as e:
-            if "writable" in str(e) or "cannot create" in str(e):
-                raise SVSError(f"{e} (the ONNX cache; set SVS_CACHE_DIR to a writable folder)") from None
+            from svs_model.io_utils import WriteError
+
+            if isinstance(e, WriteError) or "writable" in str(e) or "cannot create" in str(e):
+                raise SVSError(f"{e} (the ONNX cache; set SVS_CACHE_DIR to a writable folder "
+                               "with space)") from None
             raise
         session = OnnxSession(path, self.backend, precision=self.precision)
         check_identity(session, self.expected, self.label)

@@ -19,11 +19,13 @@ evaluates the networks' data-dependent input checks once on the example input, w
 
 from __future__ import annotations
 
+import contextlib
 import copy
 import hashlib
 import importlib
 import json
 import warnings
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -71,6 +73,15 @@ def check_export_size(model: SVSNet, size_wh: tuple[int, int] | None) -> tuple[i
     if (s * w) % SIZE_MULTIPLE or (s * h) % SIZE_MULTIPLE:
         raise SVSError(f"--size {w}x{h}: the SMN runs at {s}x that ({s * w}x{s * h}), which must be "
                        f"a multiple of {SIZE_MULTIPLE}")
+    # the trace runs the networks once at this size: 100000x100000 asked for 120 GB at once.
+    # The SMN input is what an image is resized to, so it gets the image pixel limit.
+    from svs_model.io_utils import MAX_PIXELS_ENV, max_image_pixels
+
+    limit = max_image_pixels()
+    if s * w * s * h > limit:
+        raise SVSError(f"--size {w}x{h}: the SMN would run at {s * w}x{s * h} "
+                       f"({s * w * s * h / 1e6:.0f} MP), above the {limit / 1e6:g} MP image limit "
+                       f"(raise it with ${MAX_PIXELS_ENV})")
     return w, h
 
 
@@ -196,7 +207,7 @@ def export_onnx(model: SVSNet, out: str | Path, mode: str = "svs", size_wh: tupl
     dynamic = {name: {0: "batch"} for name in (*input_names, *output_names)}
     out = Path(out)
     with atomic_path(out) as tmp:
-        with warnings.catch_warnings(), torch.no_grad():
+        with warnings.catch_warnings(), torch.no_grad(), _out_of_memory_is_an_svserror(size_wh):
             # the tracer's notes on the shape checks it evaluates once, and the legacy
             # exporter's deprecation notice
             warnings.simplefilter("ignore")
@@ -218,6 +229,19 @@ def export_onnx(model: SVSNet, out: str | Path, mode: str = "svs", size_wh: tupl
         if verify:
             verify_against_torch(graph, tmp, inputs, output_names, report)
     return report
+
+
+@contextlib.contextmanager
+def _out_of_memory_is_an_svserror(size_wh: tuple[int, int]) -> Iterator[None]:
+    """torch's allocator failing during the trace (a size under the pixel limit can still
+    be too much for this machine) becomes one line naming the size."""
+    try:
+        yield
+    except (MemoryError, RuntimeError) as e:
+        if isinstance(e, RuntimeError) and "can't allocate memory" not in str(e):
+            raise
+        raise SVSError(f"--size {size_wh[0]}x{size_wh[1]}: not enough memory to run the networks at "
+                       "this size for the export; pick a smaller --size") from None
 
 
 def verify_against_torch(graph: ExportGraph, path: Path, inputs: tuple[torch.Tensor, ...],
