@@ -43,8 +43,12 @@ def require_runtime(backend: str):
 
 
 def _first_line(e: BaseException) -> str:
-    text = str(e).strip()
-    return text.splitlines()[0][:300] if text else type(e).__name__
+    """The line of a runtime's exception that says what is wrong: OpenVINO's start with
+    "Exception from src/...cpp:N:" location lines, then the reason."""
+    lines = [line.strip() for line in str(e).splitlines() if line.strip()]
+    reasons = [line for line in lines if not line.startswith(("Exception from ", "Check '"))]
+    text = (reasons or lines or [type(e).__name__])[0]
+    return text.split(" Please check", 1)[0][:300]
 
 
 class OnnxSession:
@@ -70,11 +74,17 @@ class OnnxSession:
             raise SVSError(f"{self.path}: ONNX file not found")
         if threads is None and "torch" in sys.modules:
             threads = sys.modules["torch"].get_num_threads()
+        from svs_model.io_utils import captured_native_stderr
+
         try:
-            if backend == "onnxruntime":
-                self._open_onnxruntime(runtime, threads)
-            else:
-                self._open_openvino(runtime, threads, precision)
+            # OpenVINO's frontends (TensorFlow's absl logging among them) print their own
+            # lines while they try to read a file that is not a model: the one error line
+            # below says it
+            with captured_native_stderr():
+                if backend == "onnxruntime":
+                    self._open_onnxruntime(runtime, threads)
+                else:
+                    self._open_openvino(runtime, threads, precision)
         except SVSError:
             raise
         except Exception as e:  # the runtimes raise their own types for unreadable files
