@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, replace
+
+from svs_model.errors import SVSError
 
 # KITTI raw 2011_09_26 rectified camera 2 (shared/data/real/kitti_raw_calib): the default
 # when a user gives no calibration. Values from P_rect_02; baseline = b3 - b2.
@@ -13,6 +16,15 @@ KITTI_CX = 609.5593
 KITTI_CY = 172.854
 KITTI_BASELINE_M = 0.5327254
 KITTI_CAMERA_HEIGHT_M = 1.65
+
+# What a real pinhole stereo rig can have, generously: a focal length of 0.01 px is a
+# field of view within a hair of 180 degrees, 1e7 px a 0.01-degree telescope; a baseline of
+# 1 micrometre to 1000 km. Inside these, depth = fx * baseline / disparity and the
+# back-projected points stay normal float32 numbers (--fx 1e-300 --baseline 1e-300 gave a
+# depth of exactly 0 and a division warning).
+FOCAL_RANGE_PX = (1e-2, 1e7)
+BASELINE_RANGE_M = (1e-6, 1e6)
+OPTION_NAMES = {"fx": "--fx", "fy": "--fy", "cx": "--cx", "cy": "--cy", "baseline_m": "--baseline"}
 
 
 @dataclass(frozen=True)
@@ -66,6 +78,40 @@ class Camera:
     @classmethod
     def from_dict(cls, d: dict) -> Camera:
         return cls(**{k: d[k] for k in ("fx", "fy", "cx", "cy", "baseline_m", "width", "height")})
+
+
+def check_camera(fx: float, baseline_m: float, fy: float | None = None, cx: float | None = None,
+                 cy: float | None = None, width: int | None = None, height: int | None = None,
+                 source: str = "", names: dict[str, str] | None = None) -> None:
+    """Refuse camera numbers that would make depth NaN, inf or 0: fx, fy (px) and baseline_m
+    (m) finite, positive and within ``FOCAL_RANGE_PX`` / ``BASELINE_RANGE_M``; cx, cy (px)
+    finite; width, height (px) >= 1. The one camera check of the CLI options, the
+    calibration files and the explorer (None: not given, not checked).
+
+    source: what the numbers came from, the message's prefix (a file name; "" for options).
+    names: how to call each number in the message, e.g. ``OPTION_NAMES`` (--fx, --baseline).
+    Raises SVSError naming the number, its value and the allowed range.
+    """
+    names = names or {}
+    where = f"{source}: " if source else ""
+    for key, value, unit, (lo, hi) in (("fx", fx, "px", FOCAL_RANGE_PX), ("fy", fy, "px", FOCAL_RANGE_PX),
+                                       ("baseline_m", baseline_m, "m", BASELINE_RANGE_M)):
+        if value is None:
+            continue
+        name = names.get(key, key)
+        v = float(value)
+        if not (math.isfinite(v) and v > 0):
+            raise SVSError(f"{where}{name} must be a finite positive number, got {v:g}")
+        if not lo <= v <= hi:
+            what = "focal length" if unit == "px" else "baseline"
+            effect = "round to 0" if v < lo else "overflow"
+            raise SVSError(f"{where}{name} {v:g} {unit} is not a plausible {what} (expected "
+                           f"{lo:g} to {hi:g} {unit}): depth and 3-D points would {effect}")
+    for key, value in (("cx", cx), ("cy", cy)):
+        if value is not None and not math.isfinite(float(value)):
+            raise SVSError(f"{where}{names.get(key, key)} must be finite, got {value}")
+    if (width is not None and width < 1) or (height is not None and height < 1):
+        raise SVSError(f"{where}image size must be positive, got {width}x{height}")
 
 
 def kitti_default_camera(width: int = KITTI_SIZE_WH[0], height: int = KITTI_SIZE_WH[1]) -> Camera:

@@ -70,7 +70,7 @@ def captured_native_stderr() -> Iterator[list[str]]:
 
     lines: list[str] = []
     try:
-        sink = tempfile.TemporaryFile()
+        sink = tempfile.TemporaryFile()  # noqa: SIM115 - closed by the with below
     except OSError:  # no temp space: drop the library's lines rather than fail
         sink = open(os.devnull, "w+b")  # noqa: SIM115 - closed below
     with sink:
@@ -209,11 +209,18 @@ def check_png_bytes(path: Path, data: bytes) -> None:
         from PIL import Image
     except ImportError:
         return
-    try:
-        with Image.open(io.BytesIO(data)) as im:
-            im.verify()
-    except Exception as e:  # noqa: BLE001 - PIL raises SyntaxError, OSError, ... for a bad chunk
-        raise SVSError(f"{path}: damaged PNG ({str(e).strip() or type(e).__name__})") from None
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # PIL's own DecompressionBombWarning: ours was checked
+        limit, Image.MAX_IMAGE_PIXELS = Image.MAX_IMAGE_PIXELS, None
+        try:
+            with Image.open(io.BytesIO(data)) as im:
+                im.verify()
+        except Exception as e:  # noqa: BLE001 - PIL raises SyntaxError, OSError, ... for a bad chunk
+            raise SVSError(f"{path}: damaged PNG ({str(e).strip() or type(e).__name__})") from None
+        finally:
+            Image.MAX_IMAGE_PIXELS = limit
 
 
 def read_image_rgb(path: str | os.PathLike) -> np.ndarray:

@@ -117,16 +117,19 @@ def check_number(value: float | None, option: str, minimum: float | None = 0.0,
 def check_camera_options(fx: float | None, fy: float | None, cx: float | None, cy: float | None,
                          baseline: float | None, calib: Path | None = None) -> None:
     """--fx/--fy/--baseline finite and > 0, --cx/--cy finite (any sign: a crop may move them),
-    and --calib or intrinsics with both --fx and --baseline (the rule of camera_from_options)."""
+    and --calib or intrinsics with both --fx and --baseline (the rule of camera_from_options);
+    then the plausible ranges of ``svs_model.camera.check_camera``."""
     check_number(fx, "--fx")
     check_number(fy, "--fy")
     check_number(baseline, "--baseline")
     check_number(cx, "--cx", minimum=None)
     check_number(cy, "--cy", minimum=None)
     if any(v is not None for v in (fx, fy, cx, cy, baseline)):
+        from svs_model.camera import OPTION_NAMES, check_camera
         from svs_model.data.calib import check_camera_choice
 
         check_camera_choice(calib, fx, fy, cx, cy, baseline)
+        check_camera(fx, baseline, fy=fy, cx=cx, cy=cy, names=OPTION_NAMES)
 
 
 def is_loopback(host: str) -> bool:

@@ -60,17 +60,12 @@ def _image_size(values, path: Path, key: str) -> tuple[int, int]:
 
 
 def check_camera(cam: Camera, source: str) -> Camera:
-    """Refuse a camera whose numbers would turn depth into NaN / inf: fx, fy, baseline
-    finite and > 0, cx, cy finite, width and height >= 1."""
-    for key in ("fx", "fy", "baseline_m"):
-        v = float(getattr(cam, key))
-        if not (np.isfinite(v) and v > 0):
-            raise SVSError(f"{source}: {key} must be a finite positive number, got {v:g}")
-    for key in ("cx", "cy"):
-        if not np.isfinite(float(getattr(cam, key))):
-            raise SVSError(f"{source}: {key} must be finite, got {getattr(cam, key)}")
-    if cam.width < 1 or cam.height < 1:
-        raise SVSError(f"{source}: image size must be positive, got {cam.width}x{cam.height}")
+    """Refuse a camera whose numbers would turn depth into NaN, inf or 0 (the rules of
+    ``svs_model.camera.check_camera``); returns ``cam``."""
+    from svs_model.camera import check_camera as check_numbers
+
+    check_numbers(cam.fx, cam.baseline_m, fy=cam.fy, cx=cam.cx, cy=cam.cy, width=cam.width,
+                  height=cam.height, source=source)
     return cam
 
 
