@@ -13,7 +13,8 @@ Exact resume rests on three rules:
 
 The training state lives in ``OUT/last/``: ``state.safetensors`` (model and optimiser
 tensors) + ``state.json`` (step, scheduler, scaler, RNG states as lists, data position,
-history). Never pickle. The folder is replaced atomically (written beside, then renamed).
+history). Never pickle. A save writes a new folder beside and renames it into place, so a
+complete state is on disk at every instant; resume takes the newest complete one.
 """
 
 from __future__ import annotations
@@ -35,6 +36,7 @@ from pathlib import Path
 import numpy as np
 import torch
 import torch.distributed as dist
+from safetensors import SafetensorError
 from safetensors.torch import load_file, save_file
 from torch import nn
 from torch.utils.data import DataLoader, Dataset, DistributedSampler
@@ -215,41 +217,151 @@ def _json_default(o):
     return None  # functions (LambdaLR's lr_lambdas) are rebuilt from the recipe
 
 
+def _fsync(path: Path) -> None:
+    """Flush a file or folder to the disk (a power cut must not leave a renamed, empty file)."""
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
 def write_training_state(out_dir: Path, tensors: dict[str, torch.Tensor], meta: dict) -> Path:
-    """Replace ``out_dir/last`` with a new state folder, atomically (write beside, rename)."""
+    """Make a new state folder ``out_dir/last``, keeping a complete state on disk at every
+    instant: the new one is written into ``.last.tmp.*`` (state.json last, renamed into it,
+    so a folder with a state.json is complete), then ``last`` becomes ``.last.old``, the new
+    folder becomes ``last``, and only then are the older ones removed. A kill anywhere
+    leaves at least one complete state, which ``find_training_state`` finds."""
+    from svs_model.io_utils import write_error_reason
+
     tmp = Path(tempfile.mkdtemp(prefix=".last.tmp.", dir=out_dir))
     try:
         save_file(tensors, str(tmp / STATE_TENSORS))
-        (tmp / STATE_JSON).write_text(json.dumps(meta, default=_json_default))
+        part = tmp / f".{STATE_JSON}.part"
+        part.write_text(json.dumps(meta, default=_json_default))
+        _fsync(tmp / STATE_TENSORS)
+        _fsync(part)
+        os.replace(part, tmp / STATE_JSON)
         apply_default_mode(tmp)
+        _fsync(tmp)
         last, old = out_dir / LAST, out_dir / _LAST_OLD
-        if old.exists():
-            shutil.rmtree(old)
         if last.exists():
+            if old.exists():
+                shutil.rmtree(old)   # older than last, which stays complete meanwhile
             os.replace(last, old)
+        # (when last is missing, .last.old or a .last.tmp.* of an interrupted save holds the
+        # newest state: nothing is removed before the new one is in place)
         os.replace(tmp, last)
+        _fsync(out_dir)
         shutil.rmtree(old, ignore_errors=True)
+        for stale in out_dir.glob(".last.tmp.*"):  # interrupted saves, all older than this one
+            shutil.rmtree(stale, ignore_errors=True)
+    except (OSError, SafetensorError) as e:
+        reason = write_error_reason(e, out_dir) if isinstance(e, OSError) else str(e)
+        found = find_training_state(out_dir)
+        kept = f"the last complete state stays in {found}" if found else "no earlier state was saved"
+        raise SVSError(f"{out_dir}: cannot save the training state ({reason}); {kept}") from None
     finally:
         if tmp.exists():
             shutil.rmtree(tmp, ignore_errors=True)
     return out_dir / LAST
 
 
-def find_training_state(out_dir: Path) -> Path | None:
-    """``out_dir/last``, or the previous state when a crash fell between the two renames."""
-    for name in (LAST, _LAST_OLD):
-        d = out_dir / name
-        if (d / STATE_TENSORS).is_file() and (d / STATE_JSON).is_file():
-            return d
+def _safetensors_problem(path: Path) -> str | None:
+    """Why ``path`` is not a complete safetensors file (None when it is), from its header
+    alone: 8 bytes of header length, a JSON header, then exactly the bytes it declares (a
+    truncated file or a pickle saved under the name fails here, without reading the data)."""
+    try:
+        size = path.stat().st_size
+        with open(path, "rb") as f:
+            head = f.read(8)
+            if len(head) < 8:
+                return f"truncated ({size} bytes)"
+            n = int.from_bytes(head, "little")
+            if n > min(size - 8, 100 << 20):
+                return "not a safetensors file (bad header length)"
+            header = json.loads(f.read(n))
+    except OSError as e:
+        return f"unreadable ({e.strerror or e})"
+    except ValueError:
+        return "not a safetensors file (its header is not JSON)"
+    if not isinstance(header, dict):
+        return "not a safetensors file"
+    ends = [v["data_offsets"][1] for k, v in header.items()
+            if k != "__metadata__" and isinstance(v, dict) and len(v.get("data_offsets", ())) == 2]
+    want = 8 + n + max(ends, default=0)
+    if size != want:
+        return f"truncated ({size} of {want} bytes)" if size < want else f"{size - want} bytes too long"
     return None
+
+
+def _state_problem(state_dir: Path) -> tuple[int | None, str | None]:
+    """(step, None) for a complete state folder, else (None, what is wrong)."""
+    tensors, meta_path = state_dir / STATE_TENSORS, state_dir / STATE_JSON
+    if not meta_path.is_file() or not tensors.is_file():
+        missing = STATE_JSON if not meta_path.is_file() else STATE_TENSORS
+        return None, f"{state_dir}: no {missing}"
+    try:
+        meta = json.loads(meta_path.read_text())
+    except (OSError, ValueError) as e:
+        return None, f"{meta_path}: cannot read ({e})"
+    step = meta.get("step") if isinstance(meta, dict) else None
+    if not isinstance(step, int) or isinstance(step, bool) or step < 0:
+        return None, f"{meta_path}: \"step\" must be a whole number >= 0, got {step!r}"
+    problem = _safetensors_problem(tensors)
+    if problem:
+        return None, f"{tensors}: {problem}"
+    return step, None
+
+
+def _state_candidates(out_dir: Path) -> list[Path]:
+    """Every folder that may hold a training state: last, .last.old, interrupted saves."""
+    return [out_dir / LAST, out_dir / _LAST_OLD, *sorted(out_dir.glob(".last.tmp.*"))]
+
+
+def find_training_state(out_dir: Path, problems: list[str] | None = None) -> Path | None:
+    """The newest complete training state under ``out_dir`` (the highest step; ``last``
+    first on a tie): ``last``, ``.last.old`` (a kill between the two renames of a save) or
+    a ``.last.tmp.*`` (a kill before them, or two kills in a row). Checks each one's
+    state.json and the safetensors header and size; ``problems`` collects what is wrong
+    with the folders that were passed over. None when there is no complete state."""
+    best: tuple[int, Path] | None = None
+    for d in _state_candidates(out_dir):
+        if not d.is_dir():
+            continue
+        step, problem = _state_problem(d)
+        if problem is not None:
+            if problems is not None:
+                problems.append(problem)
+            continue
+        if best is None or step > best[0]:
+            best = (step, d)
+    return best[1] if best else None
+
+
+def resume_state_dir(out_dir: Path, warn: bool = True) -> Path:
+    """The state ``--resume`` continues from (see ``find_training_state``), or an SVSError
+    saying why there is none; with ``warn``, one stderr line per damaged state passed over."""
+    problems: list[str] = []
+    found = find_training_state(out_dir, problems)
+    if found is None:
+        if problems:
+            raise SVSError(f"--resume: no complete training state in {out_dir} ({problems[0]})")
+        raise SVSError(f"--resume: no training state in {out_dir / LAST} (run without --resume to start)")
+    if warn:
+        for problem in problems:
+            print(f"warning: --resume: skipping a damaged training state ({problem})", file=sys.stderr)
+    return found
 
 
 def read_training_state(state_dir: Path) -> tuple[dict[str, torch.Tensor], dict]:
     try:
         tensors = load_file(str(state_dir / STATE_TENSORS))
         meta = json.loads((state_dir / STATE_JSON).read_text())
-    except (OSError, ValueError) as e:
-        raise SVSError(f"{state_dir}: cannot read training state ({e})") from None
+    except (OSError, ValueError, SafetensorError) as e:
+        raise SVSError(f"{state_dir}: cannot read training state ({str(e).strip().splitlines()[0]})") from None
+    if not isinstance(meta, dict):
+        raise SVSError(f"{state_dir / STATE_JSON}: training state must be a JSON object")
     return tensors, meta
 
 
@@ -481,11 +593,15 @@ class _Trainer:
                 tmp.write_text(json.dumps(self.history, indent=0))
 
     def restore(self) -> None:
-        state_dir = find_training_state(self.opts.out_dir)
-        if state_dir is None:
-            raise SVSError(f"--resume: no training state in {self.opts.out_dir / LAST} "
-                           "(run without --resume to start)")
+        state_dir = resume_state_dir(self.opts.out_dir)
         tensors, meta = read_training_state(state_dir)
+        step = meta.get("step")
+        if not isinstance(step, int) or isinstance(step, bool) or step < 0:
+            raise SVSError(f"--resume: {state_dir / STATE_JSON}: \"step\" must be a whole number >= 0, "
+                           f"got {step!r}")
+        if step > self.opts.steps:
+            raise SVSError(f"--resume: {state_dir} is at step {step}, past --steps {self.opts.steps}; "
+                           f"continue with --steps above {step}, or start in another --out")
         for key, want in (("batch_size", self.opts.batch_size), ("world_size", self.info.world_size),
                           ("seed", self.opts.seed)):
             if meta.get(key) != want:
@@ -498,10 +614,14 @@ class _Trainer:
         except (RuntimeError, ValueError, KeyError) as e:
             first = str(e).strip().splitlines()[0]
             raise SVSError(f"--resume: {state_dir} does not match this model ({first})") from None
-        self.scheduler.load_state_dict(meta["scheduler"])
-        self.scaler.load_state_dict(meta["scaler"])
-        set_rng_state(meta["rng"])
-        self.step = int(meta["step"])
+        try:
+            self.scheduler.load_state_dict(meta["scheduler"])
+            self.scaler.load_state_dict(meta["scaler"])
+            set_rng_state(meta["rng"])
+        except (KeyError, TypeError, ValueError, IndexError, RuntimeError) as e:
+            raise SVSError(f"--resume: {state_dir / STATE_JSON} is malformed ({type(e).__name__}: "
+                           f"{str(e).strip().splitlines()[0] if str(e).strip() else ''})") from None
+        self.step = step
         self.history = list(meta.get("history", []))
         self.last_ckpt_step = self.step
 

@@ -38,6 +38,7 @@ from svs_model.train.loop import (
     ensure_writable_dir,
     eval_mode,
     init_distributed,
+    resume_state_dir,
     train_loop,
 )
 from svs_model.train.losses import (
@@ -260,8 +261,8 @@ def run_stage(run: StageRun, info: DistInfo | None = None) -> Path:
             raise SVSError("--batchnorm applies to the vsn stage only")
         cfg = replace(cfg, vsn=replace(cfg.vsn, batchnorm=True))
     ensure_writable_dir(run.out_dir)
-    if run.resume and not (run.out_dir / "last").is_dir() and not (run.out_dir / ".last.old").is_dir():
-        raise SVSError(f"--resume: no training state in {run.out_dir / 'last'} (run without --resume to start)")
+    if run.resume:  # before the data is opened; the loop restores the state it names
+        resume_state_dir(run.out_dir, warn=False)
     info = info or init_distributed(run.device)
     model = build_model(run, cfg)
     render_wh = cfg.smn_size_wh
