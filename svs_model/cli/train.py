@@ -13,6 +13,7 @@ import typer
 from svs_model.errors import SVSError
 
 STAGE_CHOICES = ("vsn", "smn", "e2e", "recipe")
+FLOAT32_MAX = 3.4028234663852886e38  # numpy.finfo(float32).max, without importing numpy
 
 
 def train(
@@ -72,6 +73,9 @@ def train(
         raise SVSError(f"--ckpt-every must be >= 1, got {ckpt_every}")
     if ckpt_minutes is not None and not 0 <= ckpt_minutes < float("inf"):
         raise SVSError(f"--ckpt-minutes must be a finite number >= 0, got {ckpt_minutes}")
+    if lr is not None and lr > 0 and not lr <= FLOAT32_MAX:  # > 0 and NaN: the recipe's check
+        raise SVSError(f"--lr {lr:g}: the weights are float32 (at most {FLOAT32_MAX:.3g}), so an update "
+                       "this large cannot even be applied; use a learning rate such as 1e-4")
     if rerun is not None and rerun.suffix != ".rrd":
         raise SVSError(f"--rerun {rerun}: expected a .rrd file name")
     if gt_depth not in ("velo-x", "cam-z"):

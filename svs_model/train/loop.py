@@ -641,6 +641,10 @@ class _Trainer:
 
     # -- one step ------------------------------------------------------------------------------
 
+    def _last_good(self) -> str:
+        return (f"the last good checkpoint is {self.opts.out_dir / LAST} (step {self.last_ckpt_step})"
+                if self.last_ckpt_step is not None else "no checkpoint was written yet")
+
     def train_step(self, batch: dict) -> tuple[float, dict]:
         self.net.train()
         batch = _to_device(batch, self.info.device)
@@ -648,16 +652,21 @@ class _Trainer:
             loss, extras = self.step_fn(self.net, batch, self.step)
         loss_value = _all_reduce_mean(loss.detach().float(), self.info).item()
         if not math.isfinite(loss_value):
-            where = (f"the last good checkpoint is {self.opts.out_dir / LAST} (step {self.last_ckpt_step})"
-                     if self.last_ckpt_step is not None else "no checkpoint was written yet")
             raise SVSError(f"{self.opts.desc}: loss is {loss_value} at step {self.step + 1}; "
-                           f"training stopped, {where}")
+                           f"training stopped, {self._last_good()}")
         self.optimizer.zero_grad(set_to_none=True)
         self.scaler.scale(loss).backward()
         if self.opts.grad_clip > 0:
             self.scaler.unscale_(self.optimizer)
             torch.nn.utils.clip_grad_norm_(self.optimizer.param_groups[0]["params"], self.opts.grad_clip)
-        self.scaler.step(self.optimizer)
+        try:
+            self.scaler.step(self.optimizer)
+        except RuntimeError as e:  # an update past float32 ("cannot be converted ... overflow")
+            if "overflow" not in str(e):
+                raise
+            raise SVSError(f"{self.opts.desc}: the update of step {self.step + 1} overflows float32 "
+                           f"(learning rate {self.scheduler.get_last_lr()[0]:g}); training stopped, "
+                           f"{self._last_good()}") from None
         self.scaler.update()
         self.scheduler.step()
         self.step += 1

@@ -14,6 +14,8 @@ from __future__ import annotations
 
 import hashlib
 import json
+import zipfile
+import zlib
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
@@ -116,8 +118,8 @@ def cached_proxy(left: np.ndarray, right: np.ndarray, cache_dir: Path | None,
                 disp, valid = z["disparity_px"].astype(np.float32), z["valid"].astype(bool)
             if disp.shape == left.shape[:2] and valid.shape == disp.shape and np.isfinite(disp).all():
                 return disp, valid
-        except (OSError, ValueError, KeyError, EOFError):
-            pass  # corrupt entry: rebuilt below
+        except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile, zlib.error):
+            pass  # corrupt entry (a truncated .npz is a BadZipFile): rebuilt below
     disp, valid = sgbm_proxy(left, right, options)
     with atomic_path(path) as tmp:
         np.savez_compressed(tmp, disparity_px=disp.astype(np.float16), valid=valid)
