@@ -223,6 +223,30 @@ def check_png_bytes(path: Path, data: bytes) -> None:
             Image.MAX_IMAGE_PIXELS = limit
 
 
+def check_image_file(path: str | os.PathLike) -> tuple[int, int]:
+    """(width, height) of an image file from its header and its last bytes, without decoding
+    the pixels: SVSError for a header no reader knows, a size above ``max_image_pixels()``,
+    or a PNG / JPEG cut short (no IEND chunk / end-of-image marker). A cheap check of every
+    file of a data set before the first step, so a broken file is not found hours later."""
+    path = require_file(path, "image")
+    size = image_header_size(path)
+    if size is None:
+        raise SVSError(f"{path}: cannot decode the image header (not an image, or damaged)")
+    check_image_pixels(path)
+    try:
+        with open(path, "rb") as f:
+            head = f.read(8)
+            f.seek(max(0, path.stat().st_size - 4096))
+            tail = f.read()
+    except OSError as e:
+        raise SVSError(f"{path}: cannot read image ({e.strerror})") from None
+    if head == PNG_SIGNATURE and PNG_IEND not in tail:
+        raise SVSError(f"{path}: truncated PNG (no IEND chunk at the end)")
+    if head[:2] == b"\xff\xd8" and b"\xff\xd9" not in tail[-1024:]:
+        raise SVSError(f"{path}: truncated JPEG (no end-of-image marker)")
+    return size
+
+
 def read_image_rgb(path: str | os.PathLike) -> np.ndarray:
     """Read an 8- or 16-bit colour image as (H, W, 3) uint8 RGB (greyscale is replicated;
     16-bit keeps its top 8 bits). Refused: images above ``max_image_pixels()`` (checked from

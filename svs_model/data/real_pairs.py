@@ -102,6 +102,20 @@ def discover_pairs(root: str | os.PathLike) -> list[PairPaths]:
     return pairs
 
 
+def check_pair_files(pairs: list[PairPaths]) -> None:
+    """Every pair's two headers and file ends (``check_image_file``: no pixels decoded) and
+    the two sizes agree, before training starts: a corrupt pair among good ones would
+    otherwise be found only when first sampled, perhaps hours in."""
+    from svs_model.io_utils import check_image_file
+
+    for p in pairs:
+        left = check_image_file(p.left)
+        right = check_image_file(p.right)
+        if right != left:
+            raise SVSError(f"{p.right}: size {right[0]}x{right[1]} differs from the left image "
+                           f"{p.left.name} {left[0]}x{left[1]}")
+
+
 def _calib_file(folder: Path) -> Path | None:
     for base in (folder, folder.parent):
         for name in ("calib.txt", "calib_cam_to_cam.txt", "camera.json"):
@@ -139,7 +153,13 @@ class RealPairsDataset:
             self.pairs += chosen
             self.sequences += [seq] * len(chosen)
         if not self.pairs:
-            raise SVSError(f"real pairs: the {split!r} split of {', '.join(map(str, roots))} is empty")
+            why = ""
+            if split == "val":
+                longest = max(len(frames) for frames in by_seq.values())
+                why = (f": only sequences of at least {min_val_sequence} frames give val frames (their "
+                       f"last {val_fraction:.0%}), and the longest here has {longest}")
+            raise SVSError(f"real pairs: the {split!r} split of {', '.join(map(str, roots))} is empty{why}")
+        check_pair_files(self.pairs)
         self.ids = [f"{p.sequence}/{p.left.stem}" for p in self.pairs]
         self._cameras: dict[tuple[Path, int, int], tuple[Camera, str]] = {}
 
