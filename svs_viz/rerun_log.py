@@ -280,13 +280,14 @@ def serve_rrd(rrd: Path, host: str = "127.0.0.1", web_port: int = 9090, grpc_por
     stopped on every way out and the interrupt propagates: exit 130 / 143 / 129); returns
     the process otherwise."""
     check_ports_free(host, web_port, grpc_port)
-    cmd = [sys.executable, "-m", "rerun", "--serve-web", "--bind", host,
+    cmd = [*rerun_command(), "--serve-web", "--bind", host,
            "--web-viewer-port", str(web_port), "--port", str(grpc_port), str(rrd)]
     env = dict(os.environ, RERUN_ANALYTICS="false")
-    # A session of its own: `python -m rerun` runs the viewer binary as a child, which a
-    # plain terminate() of the wrapper would leave running.
+    # A session of its own (Ctrl+C in the terminal reaches us, and we stop it: a plain
+    # terminate() of a `python -m rerun` wrapper would leave its viewer child running), and
+    # it dies with us even on SIGKILL (the parent-death signal).
     proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
-                            start_new_session=True)
+                            start_new_session=True, preexec_fn=die_with_parent(os.getpid()))
     url = (f"http://{host}:{web_port}/?url=rerun%2Bhttp%3A%2F%2F{host}%3A{grpc_port}%2Fproxy")
     print(f"rerun web viewer: {url}  (Ctrl+C to stop)", file=sys.stderr)
     if not wait:
@@ -317,10 +318,74 @@ def stop_server(proc: subprocess.Popen) -> None:
         proc.wait(timeout=10)
 
 
-def temp_rrd_dir() -> Path:
-    """A private temp folder for an .rrd that only lives while it is served."""
-    d = Path(tempfile.mkdtemp(prefix="svs-rrd-"))
+def rerun_command() -> list[str]:
+    """The rerun viewer binary itself (one process, so the parent-death signal reaches the
+    server), else ``python -m rerun`` (a wrapper that runs the binary as its child)."""
+    import importlib.util
+
+    spec = importlib.util.find_spec("rerun_cli")
+    for folder in (spec.submodule_search_locations or []) if spec else []:
+        binary = Path(folder) / ("rerun.exe" if sys.platform.startswith("win") else "rerun")
+        if binary.is_file() and os.access(binary, os.X_OK):
+            return [str(binary)]
+    return [sys.executable, "-m", "rerun"]
+
+
+PR_SET_PDEATHSIG = 1  # linux/prctl.h
+
+
+def die_with_parent(parent_pid: int):
+    """A ``preexec_fn`` for Popen that makes the child get SIGTERM when the parent dies,
+    however it dies (SIGKILL included): prctl(PR_SET_PDEATHSIG) on Linux; None elsewhere
+    (the child then lives on after a SIGKILL, as any child would)."""
+    if not sys.platform.startswith("linux"):
+        return None
+    import ctypes
+    import signal
+
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+    except OSError:
+        return None
+
+    def preexec() -> None:
+        libc.prctl(PR_SET_PDEATHSIG, int(signal.SIGTERM), 0, 0, 0)
+        if os.getppid() != parent_pid:  # the parent died before the prctl: go now
+            os._exit(1)
+
+    return preexec
+
+
+# The watchdog of a temp folder: a tiny process that waits for the end of a pipe from its
+# parent (the pipe ends when the parent exits, even on SIGKILL, where no atexit or finally
+# runs) and then removes the folder. Its own session: Ctrl+C in the terminal is not for it.
+_WATCHDOG = """
+import shutil, signal, sys
+signal.signal(signal.SIGINT, signal.SIG_IGN)
+signal.signal(signal.SIGHUP, signal.SIG_IGN)
+sys.stdin.buffer.read()
+shutil.rmtree(sys.argv[1], ignore_errors=True)
+"""
+_watchdogs: list[subprocess.Popen] = []  # their pipes stay open as long as this process lives
+
+
+def remove_when_this_process_ends(folder: Path) -> None:
+    """Remove ``folder`` when this process ends, on every way out: atexit for a normal
+    exit, a watchdog process for the rest (SIGKILL, a crash of the interpreter)."""
     import atexit
 
-    atexit.register(shutil.rmtree, d, ignore_errors=True)
+    atexit.register(shutil.rmtree, folder, ignore_errors=True)
+    try:
+        _watchdogs.append(subprocess.Popen([sys.executable, "-I", "-c", _WATCHDOG, str(folder)],
+                                           stdin=subprocess.PIPE, stdout=subprocess.DEVNULL,
+                                           stderr=subprocess.DEVNULL, start_new_session=True))
+    except OSError as e:  # no watchdog: atexit still covers every exit but a SIGKILL
+        print(f"warning: cannot start the clean-up watchdog of {folder} ({e.strerror})", file=sys.stderr)
+
+
+def temp_rrd_dir() -> Path:
+    """A private temp folder for an .rrd that only lives while it is served: removed when
+    this process ends, however it ends (see ``remove_when_this_process_ends``)."""
+    d = Path(tempfile.mkdtemp(prefix="svs-rrd-"))
+    remove_when_this_process_ends(d)
     return d
