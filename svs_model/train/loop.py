@@ -618,7 +618,7 @@ class _Trainer:
             self.scheduler.load_state_dict(meta["scheduler"])
             self.scaler.load_state_dict(meta["scaler"])
             set_rng_state(meta["rng"])
-        except (KeyError, TypeError, ValueError, IndexError, RuntimeError) as e:
+        except (KeyError, TypeError, ValueError, IndexError, AttributeError, RuntimeError) as e:
             raise SVSError(f"--resume: {state_dir / STATE_JSON} is malformed ({type(e).__name__}: "
                            f"{str(e).strip().splitlines()[0] if str(e).strip() else ''})") from None
         self.step = step
