@@ -46,7 +46,11 @@ def check_writable_file(path: Path, option: str) -> Path:
     """Fail early (before minutes of evaluation) when ``path`` cannot be written."""
     import os
 
+    from svs_model.io_utils import check_path_length
+
     path = Path(path)
+    # the temp file beside it is named ".<stem>.XXXXXXXX.tmp<suffix>": 14 bytes longer
+    check_path_length(path, option, extra_bytes=14)
     if path.is_dir():
         raise SVSError(f"{path}: {option} names a folder, expected a file path")
     parent = path.parent
@@ -68,11 +72,15 @@ def _can_create_in(folder: Path) -> bool:
         return False
 
 
-def check_writable_dir(path: Path, option: str) -> Path:
-    """Fail early when the output folder ``path`` cannot be created or written."""
+def check_writable_dir(path: Path, option: str, longest_name: int = 64) -> Path:
+    """Fail early when the output folder ``path`` cannot be created or written, or is so
+    long that a file of ``longest_name`` bytes in it would pass the system's path limit."""
     import os
 
+    from svs_model.io_utils import check_path_length
+
     path = Path(path)
+    check_path_length(path, option, extra_bytes=1 + longest_name)
     if path.exists() and not path.is_dir():
         raise SVSError(f"{path}: {option} exists and is not a folder")
     probe = path
@@ -109,16 +117,19 @@ def check_number(value: float | None, option: str, minimum: float | None = 0.0,
 def check_camera_options(fx: float | None, fy: float | None, cx: float | None, cy: float | None,
                          baseline: float | None, calib: Path | None = None) -> None:
     """--fx/--fy/--baseline finite and > 0, --cx/--cy finite (any sign: a crop may move them),
-    and --calib or intrinsics with both --fx and --baseline (the rule of camera_from_options)."""
+    and --calib or intrinsics with both --fx and --baseline (the rule of camera_from_options);
+    then the plausible ranges of ``svs_model.camera.check_camera``."""
     check_number(fx, "--fx")
     check_number(fy, "--fy")
     check_number(baseline, "--baseline")
     check_number(cx, "--cx", minimum=None)
     check_number(cy, "--cy", minimum=None)
     if any(v is not None for v in (fx, fy, cx, cy, baseline)):
+        from svs_model.camera import OPTION_NAMES, check_camera
         from svs_model.data.calib import check_camera_choice
 
         check_camera_choice(calib, fx, fy, cx, cy, baseline)
+        check_camera(fx, baseline, fy=fy, cx=cx, cy=cy, names=OPTION_NAMES)
 
 
 def is_loopback(host: str) -> bool:
