@@ -24,6 +24,8 @@ class VSNConfig:
     fc_channels: hidden width of the fc branch (paper: 4096).
     batchnorm: BatchNorm (eps 1e-3) in the pool1..pool4 branches (the authors' first stage).
     padding: selection-layer padding past the right edge, ``"zeros"`` or ``"border"``.
+    deconv_bias: the branch and head deconvolutions carry a learnable bias (the authors'
+        prototxt; False in the checkpoints trained before it was modelled).
     """
 
     width: int = 640
@@ -35,6 +37,7 @@ class VSNConfig:
     fc_channels: int = 4096
     batchnorm: bool = False
     padding: str = "zeros"
+    deconv_bias: bool = False
 
 
 @dataclass(frozen=True)
@@ -48,6 +51,12 @@ class SMNConfig:
     max_displacement: correlation range in conv2 pixels (paper: 40).
     symmetric: displacements -max..max (the authors') or 0..max.
     full_resolution: add level 0 (DispFullNet); False gives DispNetC (stops at 1/2).
+    corr_activation: LeakyReLU(0.1) on the correlation output (the authors' prototxt has none).
+    iconv_activation: LeakyReLU(0.1) after every ``iconv`` (the authors' prototxt has none).
+    upsample_raw: the prediction upsampled to the next level is the raw one, as in the
+        authors' prototxt; False upsamples the clamped (non-negative) one.
+    The defaults of these three are what checkpoints saved before they existed were
+    trained with; the ``paper`` preset takes the authors' choices.
     """
 
     encoder_channels: tuple[int, ...] = (64, 128, 256, 512, 512, 1024)
@@ -56,6 +65,9 @@ class SMNConfig:
     max_displacement: int = 40
     symmetric: bool = True
     full_resolution: bool = True
+    corr_activation: bool = True
+    iconv_activation: bool = True
+    upsample_raw: bool = False
 
 
 @dataclass(frozen=True)
@@ -95,7 +107,9 @@ _TINY_VSN = VSNConfig(width=320, height=96, num_disparities=33, vgg_channels=(8,
 
 PRESETS: dict[str, SVSConfig] = {
     # SPEC sections 2-3: 640x192 VSN with the fc top, D = 65; 1280x384 DispFullNet.
-    "paper": SVSConfig(preset="paper"),
+    # The layers as the authors' prototxt has them (docs/method.md, "Deviations" for the rest).
+    "paper": SVSConfig(preset="paper", vsn=VSNConfig(deconv_bias=True),
+                       smn=SMNConfig(corr_activation=False, iconv_activation=False, upsample_raw=True)),
     # Trains on 2 CPU cores; 1.3x (bf16) to 1.7x (fp32) OpenCV SGBM's time per 640x192
     # frame on 2 cores (benchmarks/bench_models.py): 320x96 VSN, D = 33 (the paper's
     # 0.1 x width range), a conv top, 12-channel branches; the SMN at 640x192 with narrow

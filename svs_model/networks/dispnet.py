@@ -49,7 +49,7 @@ class DispFullNet(nn.Module):
         corr_ch = (2 if cfg.symmetric else 1) * cfg.max_displacement + 1
         self.conv1 = conv_leaky(3, c1, 7, 2)
         self.conv2 = conv_leaky(c1, c2, 5, 2)
-        self.corr_act = nn.LeakyReLU(LEAKY_SLOPE)
+        self.corr_act = nn.LeakyReLU(LEAKY_SLOPE) if cfg.corr_activation else nn.Identity()
         self.conv_redir = conv_leaky(c2, cfg.redir_channels, 1)
         self.conv3 = conv_leaky(corr_ch + cfg.redir_channels, c3, 5, 2)
         self.conv3_1 = conv_leaky(c3, c3, 3)
@@ -75,7 +75,7 @@ class DispFullNet(nn.Module):
             iconv_ch = 2 * up_ch if level == 0 else up_ch
             self.upconvs.append(deconv_leaky(in_ch, up_ch))
             self.upflows.append(bilinear_deconv(1, 4, 2, 1))
-            self.iconvs.append(conv_leaky(skip_ch + up_ch + 1, iconv_ch, 3))
+            self.iconvs.append(conv_leaky(skip_ch + up_ch + 1, iconv_ch, 3, activation=cfg.iconv_activation))
             self.predicts.append(predict_conv(iconv_ch))
 
     @property
@@ -110,13 +110,17 @@ class DispFullNet(nn.Module):
         conv6_1 = self.conv6_1(self.conv6(conv5_1))
 
         skips = [conv5_1, conv4_1, conv3_1, conv2_l, conv1_l, left01][: len(self.predicts)]
-        pred = clamp_non_negative(self.predict6(conv6_1))
+        raw = self.predict6(conv6_1)
+        pred = clamp_non_negative(raw)
         pyramid = [pred.float()]
         feat = conv6_1
         for upconv, upflow, iconv, predict, skip in zip(
                 self.upconvs, self.upflows, self.iconvs, self.predicts, skips, strict=True):
-            feat = iconv(torch.cat([skip, upconv(feat), upflow(pred)], 1))
-            pred = clamp_non_negative(predict(feat))
+            # the authors upsample the raw prediction; the clamp only feeds their loss
+            coarse = raw if self.cfg.upsample_raw else pred
+            feat = iconv(torch.cat([skip, upconv(feat), upflow(coarse)], 1))
+            raw = predict(feat)
+            pred = clamp_non_negative(raw)
             pyramid.append(pred.float())
         return pyramid
 

@@ -23,11 +23,16 @@ def check_image_tensor(x: torch.Tensor, what: str) -> None:
         raise SVSError(f"{what} contains NaN or inf values")
 
 
-def conv_leaky(in_ch: int, out_ch: int, kernel: int, stride: int = 1) -> nn.Sequential:
-    """Conv (same padding) + LeakyReLU(0.1), MSRA-initialised (DispNet's layers)."""
+def conv_leaky(in_ch: int, out_ch: int, kernel: int, stride: int = 1, activation: bool = True) -> nn.Sequential:
+    """Conv (same padding) + LeakyReLU(0.1), MSRA-initialised (DispNet's layers).
+
+    activation False puts an identity in the LeakyReLU's place (the authors' ``iconv``
+    layers have none), so the state-dict keys (``N.0.weight``) are the same either way.
+    """
     conv = nn.Conv2d(in_ch, out_ch, kernel, stride, padding=kernel // 2)
     msra_init(conv, LEAKY_SLOPE)
-    return nn.Sequential(conv, nn.LeakyReLU(LEAKY_SLOPE, inplace=True))
+    act: nn.Module = nn.LeakyReLU(LEAKY_SLOPE, inplace=True) if activation else nn.Identity()
+    return nn.Sequential(conv, act)
 
 
 def conv_relu(in_ch: int, out_ch: int, kernel: int = 3, batchnorm: bool = False) -> nn.Sequential:
@@ -85,14 +90,18 @@ def cast_network(module: nn.Module, dtype: torch.dtype) -> nn.Module:
     return module
 
 
-def bilinear_deconv(channels: int, kernel: int, stride: int, padding: int) -> nn.ConvTranspose2d:
-    """Grouped (groups = channels) learnable transposed conv, bilinear-initialised, no bias.
+def bilinear_deconv(channels: int, kernel: int, stride: int, padding: int,
+                    bias: bool = False) -> nn.ConvTranspose2d:
+    """Grouped (groups = channels) learnable transposed conv, bilinear-initialised; with
+    ``bias`` a learnable per-channel bias initialised to 0 (Caffe's constant filler).
 
     Shapes: (B, C, h, w) -> (B, C, (h - 1) * stride - 2 * padding + kernel, ...).
     """
-    deconv = GroupedDeconv(channels, channels, kernel, stride, padding, groups=channels, bias=False)
+    deconv = GroupedDeconv(channels, channels, kernel, stride, padding, groups=channels, bias=bias)
     with torch.no_grad():
         deconv.weight.copy_(bilinear_kernel(kernel).expand(channels, 1, kernel, kernel))
+        if deconv.bias is not None:
+            deconv.bias.zero_()
     return deconv
 
 

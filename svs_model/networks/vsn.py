@@ -98,8 +98,9 @@ class ViewSynthesisNet(nn.Module):
             self.top = FcTop(cfg.vgg_channels[4], (cfg.height // 32, cfg.width // 32), cfg.fc_channels, c)
         else:
             self.top = nn.Sequential(conv_relu(cfg.vgg_channels[4], c), conv_relu(c, c))
-        self.branch_up = nn.ModuleList(bilinear_deconv(c, k, s, p) for k, s, p in BRANCH_DECONVS)
-        self.head_up = bilinear_deconv(c, 4, 2, 1)
+        self.branch_up = nn.ModuleList(bilinear_deconv(c, k, s, p, bias=cfg.deconv_bias)
+                                       for k, s, p in BRANCH_DECONVS)
+        self.head_up = bilinear_deconv(c, 4, 2, 1, bias=cfg.deconv_bias)
         self.head = nn.Sequential(conv_relu(c, c), nn.Conv2d(c, cfg.num_disparities, 3, padding=1))
         # Start the softmax near uniform: with PyTorch's default init on Caffe-scale
         # (0..255) features the logits' spread is ~30, P starts one-hot, softmax gradients
