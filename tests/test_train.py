@@ -21,7 +21,10 @@ from svs_model.train import datasets as tds
 from svs_model.train.loop import (
     LoopOptions,
     ResumableSampler,
+    build_optimizer,
+    build_scheduler,
     find_training_state,
+    lr_factor,
     read_training_state,
     rng_state,
     set_rng_state,
@@ -257,7 +260,8 @@ def test_paper_recipe_holds_the_papers_numbers():
     paper = get_recipe("paper")
     vsn, smn, e2e = paper.stage("vsn").optimizer, paper.stage("smn").optimizer, paper.stage("e2e").optimizer
     assert (vsn.name, vsn.lr, vsn.momentum, vsn.weight_decay, vsn.milestones, vsn.gamma) == \
-        ("sgd", 2e-4, 0.9, 5e-4, (80_000,), 0.5)
+        ("sgd", 2e-4, 0.9, 5e-4, (80_000, 160_000), 0.5)
+    assert (vsn.bias_lr_mult, vsn.bias_decay_mult, vsn.adam_eps) == (2.0, 0.0, 1e-4)
     assert paper.stage("vsn").batch_size == 2
     assert (smn.name, smn.lr, smn.betas) == ("adam", 1e-4, (0.9, 0.999))
     assert (e2e.name, e2e.lr, e2e.momentum, e2e.weight_decay) == ("sgd", 5e-5, 0.9, 5e-4)
@@ -265,6 +269,49 @@ def test_paper_recipe_holds_the_papers_numbers():
     assert [s.name for s in RECIPES["tiny"].stages] == ["tiny-vsn", "tiny-smn-match", "tiny-smn", "tiny-e2e",
                                                         "tiny-real-smn", "tiny-real-vsn", "tiny-real-e2e"]
     assert {s.data for s in RECIPES["tiny"].stages[4:]} == {"real-pairs"}
+
+
+def test_paper_vsn_schedule_is_the_authors_caffe_step_policy():
+    # ViewSyn_solver: lr_policy "step", stepsize 80000, gamma 0.5 -> base_lr * 0.5 ** (iter // 80000)
+    stage = get_recipe("paper").stage("vsn")
+    for step in (0, 79_999, 80_000, 159_999, 160_000, 199_999):
+        assert lr_factor(step, stage.optimizer) == 0.5 ** (step // 80_000), step
+
+
+def test_bias_multipliers_make_a_second_group_and_scale_the_bias_step():
+    recipe = OptimizerRecipe("sgd", lr=0.1, momentum=0.0, weight_decay=0.5, milestones=(1,),
+                             bias_lr_mult=2.0, bias_decay_mult=0.0)
+    net = nn.Linear(3, 1)
+    with torch.no_grad():
+        net.weight.fill_(1.0)
+        net.bias.fill_(1.0)
+    opt = build_optimizer(list(net.named_parameters()), recipe)
+    assert [len(g["params"]) for g in opt.param_groups] == [1, 1]
+    assert opt.param_groups[1]["params"][0] is net.bias
+    sched = build_scheduler(opt, recipe)
+    net(torch.zeros(1, 3)).sum().backward()  # d/dweight = 0, d/dbias = 1
+    opt.step()
+    # weight: only its decay (0.1 * 0.5 * 1); bias: twice the lr, no decay (2 * 0.1 * 1)
+    assert float(net.weight[0, 0]) == pytest.approx(1.0 - 0.1 * 0.5)
+    assert float(net.bias[0]) == pytest.approx(1.0 - 0.2)
+    sched.step()
+    assert [g["lr"] for g in opt.param_groups] == pytest.approx([0.05, 0.1])  # both halve at the milestone
+    # at 1 / 1 every parameter is in one group (the checkpoints' training state as before)
+    assert len(build_optimizer(list(net.parameters()), OptimizerRecipe("adam")).param_groups) == 1
+    assert build_optimizer(list(net.parameters()), OptimizerRecipe("adam", adam_eps=1e-4)).defaults["eps"] == 1e-4
+
+
+def test_resume_with_bias_groups_equals_uninterrupted_run(tmp_path):
+    recipe = OptimizerRecipe("sgd", lr=1e-2, momentum=0.9, weight_decay=5e-4, milestones=(5,),
+                             bias_lr_mult=2.0, bias_decay_mult=0.0)
+    straight = toy_model()
+    train_loop(straight, straight, ToyRegression(), toy_step, toy_opts(tmp_path / "a", 10, optimizer=recipe))
+    first = toy_model()
+    train_loop(first, first, ToyRegression(), toy_step, toy_opts(tmp_path / "b", 6, optimizer=recipe))
+    resumed = toy_model()
+    train_loop(resumed, resumed, ToyRegression(), toy_step,
+               toy_opts(tmp_path / "b", 10, optimizer=recipe, resume=True))
+    assert _same_weights(straight, resumed) == 0.0
 
 
 def test_override_keeps_schedule_in_absolute_steps_and_validates():
@@ -282,7 +329,8 @@ def test_override_keeps_schedule_in_absolute_steps_and_validates():
     paper_vsn = get_recipe("paper").stage("vsn")
     bn = override(paper_vsn, optimizer="adam", lr=2e-4)
     assert bn.optimizer.name == "adam" and bn.optimizer.lr == 2e-4
-    assert bn.optimizer.milestones == paper_vsn.optimizer.milestones == (80_000,)
+    assert bn.optimizer.milestones == paper_vsn.optimizer.milestones == (80_000, 160_000)
+    assert bn.optimizer.adam_eps == 1e-4  # the authors' Adam (delta 1e-4) in their BN stage
     assert override(paper_vsn, optimizer="adam").optimizer.lr == paper_vsn.optimizer.lr
     with pytest.raises(SVSError, match="unknown --optimizer"):
         override(s, optimizer="lbfgs")

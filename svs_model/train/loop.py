@@ -159,11 +159,30 @@ def set_rng_state(state: dict) -> None:
 # ----------------------------------------------------------------------------- optimiser
 
 
-def build_optimizer(params: list[nn.Parameter], recipe: OptimizerRecipe) -> torch.optim.Optimizer:
+def param_groups(named: list[tuple[str, nn.Parameter]], recipe: OptimizerRecipe) -> list[dict]:
+    """Optimiser groups: one of every parameter, or, where the recipe gives the biases their
+    own multipliers (Caffe's per-blob ``lr_mult`` / ``decay_mult``), weights then biases."""
+    if recipe.bias_lr_mult == 1.0 and recipe.bias_decay_mult == 1.0:
+        return [{"params": [p for _, p in named]}]
+    is_bias = [n.rsplit(".", 1)[-1] == "bias" for n, _ in named]
+    biases = [p for (_, p), b in zip(named, is_bias, strict=True) if b]
+    weights = [p for (_, p), b in zip(named, is_bias, strict=True) if not b]
+    return [{"params": weights},
+            {"params": biases, "lr": recipe.lr * recipe.bias_lr_mult,
+             "weight_decay": recipe.weight_decay * recipe.bias_decay_mult}]
+
+
+def build_optimizer(params: list[nn.Parameter] | list[tuple[str, nn.Parameter]],
+                    recipe: OptimizerRecipe) -> torch.optim.Optimizer:
+    """The recipe's optimiser over ``params`` (plain, or (name, parameter) pairs, which the
+    bias multipliers need; see ``param_groups``)."""
+    named = [(p if isinstance(p, tuple) else ("", p)) for p in params]
+    groups = param_groups(named, recipe)
     if recipe.name == "sgd":
-        return torch.optim.SGD(params, lr=recipe.lr, momentum=recipe.momentum, weight_decay=recipe.weight_decay)
+        return torch.optim.SGD(groups, lr=recipe.lr, momentum=recipe.momentum, weight_decay=recipe.weight_decay)
     if recipe.name == "adam":
-        return torch.optim.Adam(params, lr=recipe.lr, betas=tuple(recipe.betas), weight_decay=recipe.weight_decay)
+        return torch.optim.Adam(groups, lr=recipe.lr, betas=tuple(recipe.betas), eps=recipe.adam_eps,
+                                weight_decay=recipe.weight_decay)
     raise SVSError(f"unknown optimiser {recipe.name!r}; choose sgd or adam")
 
 
@@ -435,7 +454,7 @@ class _Trainer:
         if info.distributed:
             ids = [info.device.index] if info.device.type == "cuda" else None
             self.net = nn.parallel.DistributedDataParallel(trainable, device_ids=ids)
-        params = [p for p in trainable.parameters() if p.requires_grad]
+        params = [(n, p) for n, p in trainable.named_parameters() if p.requires_grad]
         self.optimizer = build_optimizer(params, opts.optimizer)
         self.scheduler = build_scheduler(self.optimizer, opts.optimizer)
         # Mixed precision: float16 + loss scaling on CUDA; bfloat16 autocast on the CPU (its
@@ -536,7 +555,8 @@ class _Trainer:
         self.scaler.scale(loss).backward()
         if self.opts.grad_clip > 0:
             self.scaler.unscale_(self.optimizer)
-            torch.nn.utils.clip_grad_norm_(self.optimizer.param_groups[0]["params"], self.opts.grad_clip)
+            torch.nn.utils.clip_grad_norm_([p for g in self.optimizer.param_groups for p in g["params"]],
+                                           self.opts.grad_clip)
         self.scaler.step(self.optimizer)
         self.scaler.update()
         self.scheduler.step()

@@ -23,7 +23,14 @@ PROXY_FILTERS = ("none", "depth-hints")
 @dataclass(frozen=True)
 class OptimizerRecipe:
     """Optimiser + step schedule. The learning rate is ``lr * gamma ** k`` where k counts
-    the milestones already passed, after a linear warm-up over ``warmup_steps``."""
+    the milestones already passed, after a linear warm-up over ``warmup_steps``.
+
+    adam_eps: Adam's epsilon (Caffe's ``delta``), used only when ``name`` is ``adam``.
+    bias_lr_mult / bias_decay_mult: Caffe's ``lr_mult`` / ``decay_mult`` of the bias
+        parameters (every ``*.bias``): their learning rate is ``lr * bias_lr_mult`` and
+        their weight decay ``weight_decay * bias_decay_mult``. At 1 / 1 all parameters
+        form one optimiser group, as before these fields existed.
+    """
 
     name: str = "adam"  # "sgd" | "adam"
     lr: float = 1e-4
@@ -33,6 +40,9 @@ class OptimizerRecipe:
     milestones: tuple[int, ...] = ()
     gamma: float = 0.5
     warmup_steps: int = 0
+    adam_eps: float = 1e-8
+    bias_lr_mult: float = 1.0
+    bias_decay_mult: float = 1.0
 
 
 @dataclass(frozen=True)
@@ -130,21 +140,28 @@ RECIPES: dict[str, Recipe] = {
     "paper": Recipe(
         preset="paper",
         stages=(
-            # SPEC 2: batch 2, SGD lr 2e-4 momentum 0.9 wd 5e-4, x0.5 at 80k, 200k iterations.
+            # The authors' ViewSyn solver: batch 2, SGD lr 2e-4 momentum 0.9 wd 5e-4, ``step``
+            # policy (stepsize 80k, gamma 0.5: x0.5 at 80k and again at 160k), 200k iterations;
+            # biases at lr_mult 2 / decay_mult 0. Their BN stage (``--batchnorm --optimizer
+            # adam``) runs Adam with delta 1e-4 (docs/method.md, "Training").
             StageRecipe(name="paper-vsn", stage="vsn", data="kitti-raw", steps=200_000, batch_size=2,
                         optimizer=OptimizerRecipe(name="sgd", lr=2e-4, momentum=0.9,
-                                                  weight_decay=_PAPER_SGD_WD, milestones=(80_000,)),
+                                                  weight_decay=_PAPER_SGD_WD, milestones=(80_000, 160_000),
+                                                  adam_eps=1e-4, bias_lr_mult=2.0, bias_decay_mult=0.0),
                         num_workers=2, log_every=50, ckpt_every=5000, sample_every=2000),
             # SPEC 3 (DispNet): Adam (0.9, 0.999) lr 1e-4, halved every 200k from 400k.
             # Iterations and batch are DispNet's (1.4M is not in SPEC; batch 4 as in DispNet).
+            # Biases: decay_mult 0 as in the authors' stereo prototxt (lr_mult 1).
             StageRecipe(name="paper-smn", stage="smn", data="sceneflow", steps=1_400_000, batch_size=4,
                         optimizer=OptimizerRecipe(name="adam", lr=1e-4, betas=(0.9, 0.999),
-                                                  milestones=(400_000, 600_000, 800_000, 1_000_000, 1_200_000)),
+                                                  milestones=(400_000, 600_000, 800_000, 1_000_000, 1_200_000),
+                                                  bias_decay_mult=0.0),
                         loss_schedule="dispnet", num_workers=2, log_every=50, ckpt_every=5000,
                         sample_every=2000),
             # SPEC 4: SGD lr 5e-5 momentum 0.9 wd 5e-4; iterations are not published.
             StageRecipe(name="paper-e2e", stage="e2e", data="kitti-raw", steps=50_000, batch_size=2,
-                        optimizer=OptimizerRecipe(name="sgd", lr=5e-5, momentum=0.9, weight_decay=_PAPER_SGD_WD),
+                        optimizer=OptimizerRecipe(name="sgd", lr=5e-5, momentum=0.9, weight_decay=_PAPER_SGD_WD,
+                                                  bias_decay_mult=0.0),
                         vsn_from="paper-vsn", smn_from="paper-smn", num_workers=2, log_every=50,
                         ckpt_every=5000, sample_every=2000),
         ),
