@@ -273,11 +273,13 @@ def test_kitti_raw_dataset_fake_drive(tmp_path, rng):
     assert (s.depth_m[~hit] == 0).all()
     np.testing.assert_array_equal(s.valid, s.depth_m > 0)
     np.testing.assert_allclose(s.disparity_px[hit], s.camera.focal_baseline / expected[hit], rtol=1e-5)
-    # the default axis is Velodyne x for depth_m; disparity stays camera geometry (z)
+    # the default axis is Velodyne x, for depth_m and for disparity (f B / Velodyne x, the
+    # authors' transformation_svs_end2end.m)
     sx = KittiRawDataset(tmp_path, info["split"])[0]
     assert sx.meta["gt_depth"] == "velo-x" and s.meta["gt_depth"] == "cam-z"
     np.testing.assert_allclose(sx.depth_m, velodyne_depth(pts, info, 1242, 375), rtol=1e-6)
-    np.testing.assert_array_equal(sx.disparity_px, s.disparity_px)
+    np.testing.assert_allclose(sx.disparity_px[sx.valid], sx.camera.focal_baseline / sx.depth_m[sx.valid], rtol=1e-6)
+    assert (sx.disparity_px[hit] < s.disparity_px[hit]).all()  # Velodyne x is farther than camera 2's z
     # without a split file every frame of every drive is listed
     assert KittiRawDataset(tmp_path).ids == ds.ids
     with pytest.raises(IndexError):

@@ -139,8 +139,9 @@ class KittiRawDataset:
         with_depth: project the Velodyne scan (SVSError if it is missing); False skips it.
         gt_depth: ``velo-x`` (the authors' and monodepth2's axis, default) or ``cam-z``
             (see ``velodyne_depth``).
-    Samples: left/right (H, W, 3) uint8, depth_m (H, W) float32 (0 = none), disparity_px =
-    fx * B / depth (0 = none), valid = depth > 0, camera from the drive's calibration.
+    Samples: left/right (H, W, 3) uint8, depth_m (H, W) float32 on the ``gt_depth`` axis
+    (0 = none), disparity_px = fx * B / depth_m in px (0 = none), valid = depth > 0, camera
+    from the drive's calibration.
     """
 
     def __init__(self, root: str | os.PathLike, split_file: str | os.PathLike | None = None,
@@ -191,15 +192,15 @@ class KittiRawDataset:
         if self.with_depth:
             velo = velodyne_path_for(left_path)
             points = read_velodyne(velo)
-            maps = {axis: velodyne_depth(points, calib, *calib["image_size_wh"], axis=axis)
-                    for axis in {self.gt_depth, "cam-z"}}
+            depth = velodyne_depth(points, calib, *calib["image_size_wh"], axis=self.gt_depth)
             if (w, h) != calib["image_size_wh"]:
                 # nearest, values unchanged: depth does not scale with the image
-                maps = {k: cv2.resize(m, (w, h), interpolation=cv2.INTER_NEAREST_EXACT) for k, m in maps.items()}
-            sample.depth_m = maps[self.gt_depth]
-            sample.valid = sample.depth_m > 0
-            # disparity is geometry: f * B over the camera's z, whichever axis depth_m uses
-            sample.disparity_px = depth_to_disparity(maps["cam-z"], camera.fx, camera.baseline_m)
+                depth = cv2.resize(depth, (w, h), interpolation=cv2.INTER_NEAREST_EXACT)
+            sample.depth_m = depth
+            sample.valid = depth > 0
+            # f * B over the same axis, as the authors' training labels
+            # (transformation_svs_end2end.m: disparity from the Velodyne x)
+            sample.disparity_px = depth_to_disparity(depth, camera.fx, camera.baseline_m)
             sample.meta["velodyne_path"] = str(velo)
             sample.meta["gt_depth"] = self.gt_depth
         return sample

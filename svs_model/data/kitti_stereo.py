@@ -118,7 +118,7 @@ class KittiStereoDataset:
     Samples: left/right (H, W, 3) uint8; disparity_px (H, W) float32 from disp_occ (0 =
     invalid) with ``valid``; noc_mask from disp_noc's valid pixels; obj_map (2015); camera.
     Frames with a velodyne.bin and an object-format calib also get ``depth_m`` (and, when
-    there is no disparity map, disparity_px = fx * B / depth).
+    there is no disparity map, disparity_px = fx * B / depth_m, on the ``gt_depth`` axis).
     """
 
     def __init__(self, root: str | os.PathLike, split: str = "training", gt_depth: str = "velo-x"):
@@ -167,9 +167,9 @@ class KittiStereoDataset:
             sample.meta["velodyne_path"] = str(f.velodyne)
             sample.meta["gt_depth"] = self.gt_depth
             if sample.disparity_px is None:
-                depth_z = velodyne_depth(points, calib, w, h, axis="cam-z")
-                sample.valid = depth_z > 0
-                sample.disparity_px = depth_to_disparity(depth_z, camera.fx, camera.baseline_m)
+                # f * B over the --gt-depth axis, as KittiRawDataset (the authors' labels)
+                sample.valid = sample.depth_m > 0
+                sample.disparity_px = depth_to_disparity(sample.depth_m, camera.fx, camera.baseline_m)
         return sample
 
 

@@ -29,6 +29,7 @@ from pathlib import Path
 from svs_model.camera import Camera, kitti_default_camera
 from svs_model.data.calib import camera_from_calib
 from svs_model.data.checks import check_index, read_rectified_pair
+from svs_model.data.eigen_split import eigen_test_frames, frame_of
 from svs_model.data.sample import StereoSample
 from svs_model.errors import SVSError
 
@@ -126,9 +127,11 @@ class RealPairsDataset:
             raise SVSError(f"real pairs: split must be all, train or val, got {split!r}")
         roots = [roots] if isinstance(roots, (str, os.PathLike)) else list(roots)
         by_seq: dict[str, list[PairPaths]] = {}
+        test = eigen_test_frames()
         for root in roots:
             for p in discover_pairs(root):
-                by_seq.setdefault(f"{Path(root).name}/{p.sequence}", []).append(p)
+                if frame_of(p.left) not in test:  # never a KITTI Eigen test frame (eigen_split)
+                    by_seq.setdefault(f"{Path(root).name}/{p.sequence}", []).append(p)
         self.pairs: list[PairPaths] = []
         self.sequences: list[str] = []  # "<root name>/<sequence>" of each pair
         for seq in sorted(by_seq):

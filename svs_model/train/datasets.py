@@ -220,22 +220,19 @@ def _kitti_raw_train_split(root: Path) -> Path | None:
 
 def open_kitti_raw_train(root: Path, gt_depth: str = "velo-x"):
     """KITTI raw training frames: the Eigen train list in ROOT when present, else every
-    frame under ROOT minus those of ROOT/eigen_test_files.txt (never train on test frames).
-    gt_depth: the LiDAR depth axis (``velo-x`` | ``cam-z``); the disparity GT the networks
-    train on is camera geometry either way."""
-    from svs_model.data.kitti_raw import KittiRawDataset, read_split
+    frame under ROOT, less every Eigen test frame (the packaged 697 and those of ROOT's own
+    ``eigen_test_files.txt`` or ``splits/eigen_test_files.txt``), matched by drive and frame
+    index, so a hand-made train list cannot leak test frames either.
+    gt_depth: the LiDAR depth axis (``velo-x`` | ``cam-z``) of both the depth and the
+    disparity (f B / depth) the networks train on."""
+    from svs_model.data.eigen_split import check_not_all_test, eigen_test_frames, keep_indices
+    from svs_model.data.kitti_raw import KittiRawDataset
 
     split = _kitti_raw_train_split(root)
     ds = KittiRawDataset(root, split, gt_depth=gt_depth)
-    test_list = root / "eigen_test_files.txt"
-    if split is None and test_list.is_file():
-        test = {Path(a).with_suffix("").as_posix() for a, _ in read_split(test_list)}
-        keep = [i for i, (a, _) in enumerate(ds.pairs) if Path(a).with_suffix("").as_posix() not in test]
-        if not keep:
-            raise SVSError(f"{root}: every frame is in eigen_test_files.txt; add an "
-                           "eigen_train_files.txt with the training frames")
-        return SubsetSource(ds, keep)
-    return ds
+    keep = keep_indices([a for a, _ in ds.pairs], eigen_test_frames(root))
+    check_not_all_test(len(keep), len(ds), str(split or root))
+    return ds if len(keep) == len(ds) else SubsetSource(ds, keep)
 
 
 class ConcatSource:
