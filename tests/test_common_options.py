@@ -81,7 +81,7 @@ def test_common_options_have_one_help_text_and_default(option):
             from svs_model.config import SYNTH_CHECKPOINT
 
             assert param.default == SYNTH_CHECKPOINT != DEFAULT_CHECKPOINT
-            assert param.help.startswith(help_text) and SYNTH_CHECKPOINT in param.help
+            assert param.help.startswith(co.SYNTH_CHECKPOINT_HELP) and SYNTH_CHECKPOINT in param.help
             continue
         assert (param.help, param.default) == (help_text, default), (command, option)
 

@@ -19,10 +19,24 @@ DEFAULT_PRECISION = "fp32"
 DEFAULT_DEVICE = "cpu"
 DEFAULT_BACKEND = "torch"
 
-# (no square brackets in help texts: the help renderer reads them as markup)
-CHECKPOINT_HELP = (f"Checkpoint folder or shipped name (default {DEFAULT_CHECKPOINT}, adapted to real photos; "
-                   "also tiny-real-smn, tiny-real-vsn and the synth-trained tiny-e2e, tiny-smn, tiny-vsn; "
-                   "svs_model/weights/README.md).")
+# The shipped checkpoints, read from the package folder (torch-free, unlike svs_model.checkpoint).
+WEIGHTS_DIR = Path(__file__).resolve().parents[1] / "weights"
+
+
+def checkpoint_help(default: str) -> str:
+    """The --checkpoint help of a command whose default is ``default``: the default and the
+    other shipped names, all derived, so the text follows ``DEFAULT_CHECKPOINT`` /
+    ``SYNTH_CHECKPOINT`` when they change."""
+    shipped = sorted(p.name for p in WEIGHTS_DIR.iterdir() if (p / "config.json").is_file()) \
+        if WEIGHTS_DIR.is_dir() else []
+    others = ", ".join(n for n in shipped if n != default)
+    # (no square brackets in help texts: the help renderer reads them as markup)
+    return (f"Checkpoint folder or shipped name (default {default}"
+            + (f"; also {others}" if others else "") + "; svs_model/weights/README.md).")
+
+
+CHECKPOINT_HELP = checkpoint_help(DEFAULT_CHECKPOINT)
+SYNTH_CHECKPOINT_HELP = checkpoint_help(SYNTH_CHECKPOINT)
 PRECISION_HELP = ("fp32 | bf16 (bfloat16 convolutions: 1.4-3x faster on CPUs with AMX, slower without; "
                   "--backend torch or openvino).")
 DEVICE_HELP = ("torch device: cpu, cuda, cuda:1, ... (--backend torch; the ONNX backends run "
@@ -54,6 +68,7 @@ CAMERA_OPTIONS = ("--calib", "--fx", "--fy", "--cx", "--cy", "--baseline")
 
 __all__ = [
     "BASELINE_HELP", "CALIB_HELP", "CAMERA_OPTIONS", "CHECKPOINT_HELP", "CX_HELP", "CY_HELP",
+    "SYNTH_CHECKPOINT_HELP", "checkpoint_help",
     "SYNTH_CHECKPOINT", "DEFAULT_BACKEND", "DEFAULT_CHECKPOINT", "DEFAULT_DEVICE", "DEFAULT_PRECISION", "DEVICE_HELP",
     "FX_HELP", "FY_HELP", "MODEL_OPTIONS", "PRECISION_HELP", "BackendOpt", "BaselineOpt",
     "CalibOpt", "CheckpointOpt", "CxOpt", "CyOpt", "DeviceOpt", "FxOpt", "FyOpt", "PrecisionOpt",

@@ -20,8 +20,7 @@ from svs_model.cli.common_options import (
 
 # --vsn-from / --smn-from may stand in for a checkpoint, so None is the default here
 EvalCheckpointOpt = Annotated[str | None, typer.Option(
-    "--checkpoint", help=f"{CHECKPOINT_HELP} Default for the network methods: {DEFAULT_CHECKPOINT} "
-                         "(none with --vsn-from / --smn-from).")]
+    "--checkpoint", help=f"{CHECKPOINT_HELP} With --vsn-from / --smn-from none is loaded unless given.")]
 
 
 def eval_model(

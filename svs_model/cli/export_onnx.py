@@ -7,6 +7,7 @@ from typing import Annotated
 
 import typer
 
+from svs_model.cli.common_options import CHECKPOINT_HELP
 from svs_model.config import DEFAULT_CHECKPOINT
 from svs_model.errors import SVSError
 
@@ -16,7 +17,7 @@ MODE_HELP = ("svs (VSN -> selection -> upsampling -> SMN) | stereo_gt_right (the
 
 def export_onnx(
     out: Annotated[Path, typer.Option(help="The .onnx file to write.")],
-    checkpoint: Annotated[str, typer.Option(help="Checkpoint folder or shipped name.")] = DEFAULT_CHECKPOINT,
+    checkpoint: Annotated[str, typer.Option(help=CHECKPOINT_HELP)] = DEFAULT_CHECKPOINT,
     mode: Annotated[str, typer.Option(help=MODE_HELP)] = "svs",
     size: Annotated[str | None, typer.Option(help="VSN input WxH (default the checkpoint's, e.g. 320x96 for "
                                                   "tiny; the SMN runs at 2x).")] = None,

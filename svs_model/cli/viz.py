@@ -10,12 +10,12 @@ from typing import Annotated
 import typer
 
 from svs_model.cli.common_options import (
-    CHECKPOINT_HELP,
     DEFAULT_BACKEND,
     DEFAULT_CHECKPOINT,
     DEFAULT_DEVICE,
     DEFAULT_PRECISION,
     SYNTH_CHECKPOINT,
+    SYNTH_CHECKPOINT_HELP,
     BackendOpt,
     BaselineOpt,
     CalibOpt,
@@ -243,8 +243,8 @@ def export(
 def demo(
     out: Annotated[Path, typer.Option(help="Output folder.")] = Path("svs_demo_out"),
     no_serve: Annotated[bool, typer.Option("--no-serve", help="Write the outputs, do not serve the viewer.")] = False,
-    checkpoint: Annotated[str, typer.Option(help=f"{CHECKPOINT_HELP} The demo's SVS-Synth scenes default to the "
-                                                 f"synth-trained {SYNTH_CHECKPOINT}.")] = SYNTH_CHECKPOINT,
+    checkpoint: Annotated[str, typer.Option(help=f"{SYNTH_CHECKPOINT_HELP} The demo's scenes are SVS-Synth "
+                                                 "renders, so it runs the synth-trained checkpoint.")] = SYNTH_CHECKPOINT,
     precision: PrecisionOpt = DEFAULT_PRECISION,
     device: DeviceOpt = DEFAULT_DEVICE,
     backend: BackendOpt = DEFAULT_BACKEND,
