@@ -203,7 +203,7 @@ def load_parts_from(model: SVSNet, name_or_folder: str | os.PathLike, parts: tup
     if missing:
         raise SVSError(f"{folder}: stage {info['stage']!r} checkpoint has no {', '.join(missing)} weights")
     cfg = SVSConfig.from_dict(info["config"])
-    # A BatchNorm-stage VSN continues without BN (SPEC 2): its BN is folded into the convs.
+    # A BatchNorm-stage VSN continues without BN (paper Sec. 4.2; docs/method.md): its BN is folded into the convs.
     fold_bn = ("vsn" in parts and cfg.vsn.batchnorm and not model.cfg.vsn.batchnorm
                and replace(cfg.vsn, batchnorm=False) == model.cfg.vsn)
     for part in parts:

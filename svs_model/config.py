@@ -14,7 +14,7 @@ SYNTH_CHECKPOINT = "tiny-e2e"
 
 @dataclass(frozen=True)
 class VSNConfig:
-    """View synthesis network (Deep3D-style, SVS variant; SPEC section 2).
+    """View synthesis network (Deep3D-style, SVS variant; paper Sec. 3.2).
 
     width, height: input size (multiples of 32). num_disparities: D (channels 0..D-1 px).
     vgg_channels: output channels of the five VGG16 blocks (paper: 64, 128, 256, 512, 512).
@@ -42,7 +42,7 @@ class VSNConfig:
 
 @dataclass(frozen=True)
 class SMNConfig:
-    """Stereo matching network (DispNetC extended to DispFullNet; SPEC section 3).
+    """Stereo matching network (DispNetC extended to DispFullNet; paper Sec. 3.3).
 
     encoder_channels: conv1, conv2, conv3, conv4, conv5, conv6 outputs
         (paper: 64, 128, 256, 512, 512, 1024).
@@ -106,7 +106,7 @@ _TINY_VSN = VSNConfig(width=320, height=96, num_disparities=33, vgg_channels=(8,
                       branch_channels=12, top="conv", fc_channels=0)
 
 PRESETS: dict[str, SVSConfig] = {
-    # SPEC sections 2-3: 640x192 VSN with the fc top, D = 65; 1280x384 DispFullNet.
+    # paper Sec. 3.2-3.3 and 4.2: 640x192 VSN with the fc top, D = 65; 1280x384 DispFullNet.
     # The layers as the authors' prototxt has them (docs/method.md, "Deviations" for the rest).
     "paper": SVSConfig(preset="paper", vsn=VSNConfig(deconv_bias=True),
                        smn=SMNConfig(corr_activation=False, iconv_activation=False, upsample_raw=True)),

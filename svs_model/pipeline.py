@@ -1,4 +1,4 @@
-"""Inference: any image size in, a complete ``Prediction`` out (SPEC section 5 protocol).
+"""Inference: any image size in, a complete ``Prediction`` out (paper Sec. 4.1 protocol).
 
 The whole image is resized (no crop) to the VSN size and to the SMN size (2x); the
 predicted disparity is resized (nearest) back to the original size and multiplied by
@@ -256,7 +256,7 @@ def load_pipeline(checkpoint_dir: str | None = None, preset: str | None = "tiny"
                   onnx_path: str | None = None) -> SVSPipeline:
     """Build the inference pipeline.
 
-    checkpoint_dir: a checkpoint folder or shipped name; None -> the shipped ``tiny-e2e``
+    checkpoint_dir: a checkpoint folder or shipped name; None -> the shipped ``DEFAULT_CHECKPOINT``
         when it exists (preset tiny), else random weights with a one-line warning.
     preset: the preset the checkpoints must be for (None: take the checkpoint's).
     vsn_from / smn_from: stage checkpoints whose VSN / SMN(+upsample) weights replace those

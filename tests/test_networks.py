@@ -47,7 +47,7 @@ def test_paper_vsn_parameter_count_matches_the_architecture():
     fc = (512 * gh * gw * 4096 + 4096) + (4096 * 4096 + 4096) + (4096 * 128 * gh * gw + 128 * gh * gw)
     assert n_params(vsn.backbone) == vgg
     assert n_params(vsn.top) == fc
-    assert n_params(vsn) > 300e6  # the fc branch dominates (SPEC section 2)
+    assert n_params(vsn) > 300e6  # the fc branch dominates (paper Sec. 3.2)
 
 
 def test_paper_topology_shapes_on_a_reduced_input():
@@ -57,7 +57,7 @@ def test_paper_topology_shapes_on_a_reduced_input():
         out = vsn(torch.rand(1, 3, 64, 128))
     assert out["prob"].shape == (1, 65, 64, 128)
     smn = DispFullNet(PAPER.smn).eval()
-    assert smn.conv3[0].in_channels == 81 + 64  # corr + conv_redir (SPEC section 3)
+    assert smn.conv3[0].in_channels == 81 + 64  # corr + conv_redir (paper Sec. 3.3)
     assert smn.iconvs[-1][0].out_channels == 32  # DispFullNet's level 0
     with torch.no_grad():
         pyr = smn(torch.rand(1, 3, 128, 256), torch.rand(1, 3, 128, 256))

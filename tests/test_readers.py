@@ -58,7 +58,7 @@ def monodepth_depth_map(velo: np.ndarray, calib: dict, width: int, height: int,
 
 
 def velo_points_for_pixels(cols, rows, depths, info: dict, jitter: float = 0.0, rng=None) -> np.ndarray:
-    """Velodyne points that land (SPEC convention) on pixel (col, row) at camera-2 depth z."""
+    """Velodyne points that land (the convention of docs/method.md, "Evaluation") on pixel (col, row) at camera-2 depth z."""
     p2 = info["P_rect_02"]
     k = p2[:, :3]
     u = np.asarray(cols, float) + 1  # pixel = round(u) - 1

@@ -502,7 +502,7 @@ def test_recipe_stage_option_runs_the_named_stage(tmp_path, fake_synth):
 
 
 def test_batchnorm_vsn_stage_continues_without_bn_folded(tmp_path, fake_synth):
-    """SPEC 2's two VSN phases: `train vsn --batchnorm`, then `train vsn --vsn-from` that
+    """The authors' two VSN phases (docs/method.md): `train vsn --batchnorm`, then `train vsn --vsn-from` that
     checkpoint without BN. The second run starts from exactly the BN network's function."""
     from svs_model.checkpoint import load_checkpoint, load_parts_from
     from svs_model.config import get_preset

@@ -1,4 +1,4 @@
-"""Training augmentations (SPEC sections 2-4) as pure functions StereoSample -> StereoSample.
+"""Training augmentations (paper Sec. 3.2-3.4 and 4.2; docs/method.md) as pure functions StereoSample -> StereoSample.
 
 Geometry rules every function keeps:
 - images are resized with area/linear interpolation; every ground-truth map with nearest
@@ -131,13 +131,13 @@ def vsn_augment(sample: StereoSample, rng: np.random.Generator,
                 scale_range: tuple[float, float] = (1.0, 1.1), base_scale: float | None = None,
                 flip_prob: float = 0.5, colour_range: tuple[float, float] = (0.8, 1.2),
                 crop_jitter: float = 0.0) -> StereoSample:
-    """VSN training augmentation (SPEC section 2): resize by s * base_scale, s ~ U[scale_range],
+    """VSN training augmentation (paper Sec. 3.2): resize by s * base_scale, s ~ U[scale_range],
     centre crop ``out_wh``; with ``flip_prob`` flip + swap views (GT dropped); both views
     times one factor ~ U[colour_range].
 
     base_scale: None -> (out_w / 640) / 1.9, the paper's 1/1.9 at 640 wide.
     crop_jitter: > 0 widens the scale range to [lo, hi + crop_jitter] and places the crop
-        anywhere in the frame, so a rig's horizon row stops being a depth cue (not in SPEC).
+        anywhere in the frame, so a rig's horizon row stops being a depth cue (not in the paper).
     """
     base = (out_wh[0] / PAPER_VSN_WH[0]) * PAPER_VSN_BASE_SCALE if base_scale is None else base_scale
     s = float(rng.uniform(scale_range[0], scale_range[1] + crop_jitter))
@@ -153,11 +153,11 @@ def e2e_augment(sample: StereoSample, rng: np.random.Generator,
                 out_wh: tuple[int, int] = PAPER_E2E_WH,
                 scale_range: tuple[float, float] = (1.05, 1.3), base_scale: float | None = None,
                 colour_range: tuple[float, float] = (0.8, 1.2), crop_jitter: float = 0.0) -> StereoSample:
-    """End-to-end augmentation (SPEC section 4): resize by s * base_scale, s ~ U[scale_range]
+    """End-to-end augmentation (paper Sec. 3.4): resize by s * base_scale, s ~ U[scale_range]
     (disparity times the same factor), centre crop ``out_wh``, colour x U[colour_range], no flip.
 
     base_scale: None -> out_w / 1280 (1 for the paper's 1280x384, 0.5 for the tiny 640x192).
-    crop_jitter: as in ``vsn_augment`` (wider scale range, crop anywhere; not in SPEC).
+    crop_jitter: as in ``vsn_augment`` (wider scale range, crop anywhere; not in the paper).
     """
     base = out_wh[0] / PAPER_E2E_WH[0] if base_scale is None else base_scale
     s = float(rng.uniform(scale_range[0], scale_range[1] + crop_jitter))

@@ -177,7 +177,7 @@ def read_middlebury_calib(calib_txt: str | os.PathLike) -> dict:
 
 def kitti_focal_baseline(calib: dict) -> tuple[float, float]:
     """focal = P_rect_02[0, 0]; baseline = b3 - b2 with b_i = P_rect_0i[0, 3] / -P_rect_0i[0, 0]
-    (SPEC section 5)."""
+    (paper Sec. 4.1)."""
     p2, p3 = calib["P_rect_02"], calib["P_rect_03"]
     for name, p in (("P_rect_02", p2), ("P_rect_03", p3)):
         if not (np.isfinite(p).all() and p[0, 0] > 0):

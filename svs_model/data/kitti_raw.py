@@ -1,5 +1,5 @@
 """KITTI raw drives: stereo pairs listed by a split file (Eigen's), with ground-truth depth
-projected from the Velodyne scan exactly as SPEC section 5 (monodepth's generate_depth_map).
+projected from the Velodyne scan exactly as docs/method.md, "Evaluation" (monodepth's generate_depth_map).
 
 Layout: root/<date>/calib_cam_to_cam.txt, calib_velo_to_cam.txt,
 root/<date>/<date>_drive_NNNN_sync/{image_02,image_03}/data/NNNNNNNNNN.{jpg,png},
@@ -40,7 +40,7 @@ GT_DEPTH_AXES = ("velo-x", "cam-z")
 
 def velodyne_depth(points: np.ndarray, calib: dict, width: int, height: int,
                    p_rect_key: str = "P_rect_02", axis: str = "velo-x") -> np.ndarray:
-    """Sparse depth map of one scan in the rectified left image (SPEC section 5).
+    """Sparse depth map of one scan in the rectified left image (docs/method.md, "Evaluation").
 
     Keeps points with x >= 0 (Velodyne frame), projects them with
     P_rect_02 @ R_rect_00 @ Tr_velo_to_cam, pixel = round(u) - 1, round(v) - 1 (monodepth's

@@ -1,4 +1,4 @@
-"""The KITTI depth evaluation protocol (SPEC section 5), written out once, like
+"""The KITTI depth evaluation protocol (paper Sec. 4.1), written out once, like
 monodepth2's ``evaluate_depth.py``.
 
 For every frame, in this order:

@@ -1,5 +1,5 @@
 """Run a method (the SVS pipeline in one of its modes, or OpenCV BM / SGBM) over a dataset
-and score its predictions with the paper's protocol (SPEC section 5).
+and score its predictions with the paper's protocol (paper Sec. 4.1).
 
 Scores are accumulated frame by frame (``ScoreAccumulator``), so a long test set never
 holds more than one batch of images and predictions in memory, and one prediction can be
@@ -331,7 +331,7 @@ def mean_depth_metrics(per_frame: list[dict]) -> dict:
 class ScoreAccumulator:
     """Collect one method's scores frame by frame.
 
-    Depth metrics are per image then averaged (SPEC 5); D1 counts and the EPE sum are
+    Depth metrics are per image then averaged (paper Sec. 4.1); D1 counts and the EPE sum are
     summed over the pixels of all images, then divided (pixel-weighted, as KITTI's
     devkit). PSNR of the synthetic right view against the real one is averaged over images.
     """

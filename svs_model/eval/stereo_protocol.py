@@ -1,4 +1,4 @@
-"""The KITTI stereo evaluation protocol (SPEC section 5), as the KITTI 2015 devkit runs it.
+"""The KITTI stereo evaluation protocol (paper Sec. 4.1), as the KITTI 2015 devkit runs it.
 
 For every frame:
 

@@ -1,4 +1,4 @@
-"""DispNetC and its full-resolution extension DispFullNet (SPEC section 3).
+"""DispNetC and its full-resolution extension DispFullNet (paper Sec. 3.3).
 
 Every prediction, at every level, is a disparity in pixels of the network INPUT
 resolution (the ground truth is only resized, never rescaled, for the per-level losses),

@@ -1,5 +1,5 @@
 """SVSNet: VSN -> selection -> synthetic right view -> learnable x2 upsampling -> SMN
-(SPEC section 1). Submodules ``.vsn``, ``.upsample``, ``.smn``."""
+(paper Sec. 3.1). Submodules ``.vsn``, ``.upsample``, ``.smn``."""
 
 from __future__ import annotations
 

@@ -16,7 +16,7 @@ from torch import nn
 
 from svs_model.errors import SVSError
 
-# Caffe VGG16 mean, BGR order, 0..255 (SPEC section 2).
+# Caffe VGG16 mean, BGR order, 0..255 (docs/method.md, "View synthesis network").
 VGG_MEAN_BGR = (103.939, 116.779, 123.68)
 # torchvision's ImageNet normalisation, RGB order, 0..1.
 TORCHVISION_MEAN_RGB = (0.485, 0.456, 0.406)

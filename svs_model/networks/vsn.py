@@ -1,4 +1,4 @@
-"""View synthesis network (SPEC section 2): Deep3D with the SVS changes.
+"""View synthesis network (paper Sec. 3.2): Deep3D with the SVS changes.
 
 left RGB [0, 1] -> VGG16 taps pool1..pool5 -> five branches, each upsampled to half the
 input size by a bilinear-initialised grouped deconvolution -> sum -> x2 deconv -> two
@@ -152,7 +152,7 @@ def fold_batchnorm(vsn: ViewSynthesisNet) -> ViewSynthesisNet:
     """The same function as ``vsn`` (eval mode) without BatchNorm: every branch conv + BN
     pair becomes one conv with a bias (``torch.nn.utils.fuse_conv_bn_weights``).
 
-    SPEC 2: the authors train the VSN with BN in the pool1..pool4 branches first, then drop
+    paper Sec. 4.2: the authors train the VSN with BN in the pool1..pool4 branches first, then drop
     BN and continue; folding it in keeps what that first stage learned, exactly.
     Returns a new network; ``vsn`` is unchanged. A network without BN is returned copied.
     """

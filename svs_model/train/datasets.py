@@ -393,7 +393,7 @@ def stereo_sample(source, key: Key, what: str) -> tuple[StereoSample, np.random.
 
 
 class VSNTrainSet(Dataset):
-    """VSN stage: {"left", "right"} (3, h, w) float in [0, 1] at the VSN size (SPEC 2 augmentation)."""
+    """VSN stage: {"left", "right"} (3, h, w) float in [0, 1] at the VSN size (docs/method.md, "Training")."""
 
     def __init__(self, source, vsn_wh: tuple[int, int], crop_jitter: float = 0.0):
         self.source, self.vsn_wh, self.crop_jitter = source, tuple(vsn_wh), crop_jitter
@@ -447,7 +447,7 @@ class SMNTrainSet(Dataset):
 
 
 class E2ETrainSet(Dataset):
-    """e2e stage (SPEC 4): the SMN-size crop and its 2x downscale for the VSN.
+    """e2e stage (paper Sec. 3.4): the SMN-size crop and its 2x downscale for the VSN.
 
     Returns left_smn (3, H, W), left_vsn / right_vsn (3, h, w) in [0, 1] (right_vsn is the
     VSN loss target), disparity (1, H, W) px of the SMN input, valid (1, H, W) bool.

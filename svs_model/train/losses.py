@@ -1,4 +1,4 @@
-"""Training losses of the three stages (SPEC sections 2-4).
+"""Training losses of the three stages (paper Sec. 3.2-3.4 and 4.2; docs/method.md).
 
 - VSN: L1 between the synthetic and the real right view in the authors' units: Caffe's
   L1 on 0..255 (mean-subtracted) images, summed over the three channels and divided by
@@ -137,7 +137,7 @@ def e2e_loss(
     weights: list[float] | None = None,
     vsn_weight: float = VSN_LOSS_WEIGHT_E2E,
 ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
-    """SMN multi-scale loss + ``vsn_weight`` x VSN L1 (SPEC section 4).
+    """SMN multi-scale loss + ``vsn_weight`` x VSN L1 (paper Sec. 3.4).
 
     right_synth, right_real: (B, 3, h, w) at the VSN size in [0, 1].
     Returns (total, {"smn": ..., "vsn": ...}).

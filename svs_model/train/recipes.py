@@ -1,6 +1,6 @@
 """Training hyper-parameters as frozen dataclasses, with named recipes.
 
-``paper``: the authors' numbers (SPEC sections 2-4) where published; the rest is marked.
+``paper``: the authors' numbers (paper Sec. 3.2-3.4 and 4.2; docs/method.md) where published; the rest is marked.
 ``tiny``: what trains the ``tiny`` model preset on 2 CPU cores in about 90 minutes, the
 four synth stages, on pre-rendered SVS-Synth scenes, plus three real-photo stages with
 ``--real``. ``small``: the width probe (one stage). It uses Adam everywhere: a few thousand
@@ -149,8 +149,8 @@ RECIPES: dict[str, Recipe] = {
                                                   weight_decay=_PAPER_SGD_WD, milestones=(80_000, 160_000),
                                                   adam_eps=1e-4, bias_lr_mult=2.0, bias_decay_mult=0.0),
                         num_workers=2, log_every=50, ckpt_every=5000, sample_every=2000),
-            # SPEC 3 (DispNet): Adam (0.9, 0.999) lr 1e-4, halved every 200k from 400k.
-            # Iterations and batch are DispNet's (1.4M is not in SPEC; batch 4 as in DispNet).
+            # paper Sec. 4.2 (Pang et al.; DispNet): Adam (0.9, 0.999) lr 1e-4, halved every 200k from 400k.
+            # Iterations and batch are DispNet's (1.4M is not in the paper; batch 4 as in DispNet).
             # Biases: decay_mult 0 as in the authors' stereo prototxt (lr_mult 1).
             StageRecipe(name="paper-smn", stage="smn", data="sceneflow", steps=1_400_000, batch_size=4,
                         optimizer=OptimizerRecipe(name="adam", lr=1e-4, betas=(0.9, 0.999),
@@ -158,7 +158,7 @@ RECIPES: dict[str, Recipe] = {
                                                   bias_decay_mult=0.0),
                         loss_schedule="dispnet", num_workers=2, log_every=50, ckpt_every=5000,
                         sample_every=2000),
-            # SPEC 4: SGD lr 5e-5 momentum 0.9 wd 5e-4; iterations are not published.
+            # The authors' svs solver: SGD lr 5e-5 momentum 0.9 wd 5e-4; iterations are not published.
             StageRecipe(name="paper-e2e", stage="e2e", data="kitti-raw", steps=50_000, batch_size=2,
                         optimizer=OptimizerRecipe(name="sgd", lr=5e-5, momentum=0.9, weight_decay=_PAPER_SGD_WD,
                                                   bias_decay_mult=0.0),
