@@ -14,7 +14,7 @@ SYNTH_CHECKPOINT = "tiny-e2e"
 
 @dataclass(frozen=True)
 class VSNConfig:
-    """View synthesis network (Deep3D-style, SVS variant; SPEC section 2).
+    """View synthesis network (Deep3D-style, SVS variant; paper Sec. 3.2).
 
     width, height: input size (multiples of 32). num_disparities: D (channels 0..D-1 px).
     vgg_channels: output channels of the five VGG16 blocks (paper: 64, 128, 256, 512, 512).
@@ -27,6 +27,8 @@ class VSNConfig:
     encoder: ``"vgg"`` (VGG16 topology at ``vgg_channels``, the paper's) or
         ``"mobilenet_v2"`` (MobileNetV2 1.0, ImageNet-initialisable; its five taps at the same
         strides replace pool1..pool5, ``vgg_channels`` is then unused).
+    deconv_bias: the branch and head deconvolutions carry a learnable bias (the authors'
+        prototxt; False in the checkpoints trained before it was modelled).
     """
 
     width: int = 640
@@ -39,11 +41,12 @@ class VSNConfig:
     batchnorm: bool = False
     padding: str = "zeros"
     encoder: str = "vgg"
+    deconv_bias: bool = False
 
 
 @dataclass(frozen=True)
 class SMNConfig:
-    """Stereo matching network (DispNetC extended to DispFullNet; SPEC section 3).
+    """Stereo matching network (DispNetC extended to DispFullNet; paper Sec. 3.3).
 
     encoder_channels: conv1, conv2, conv3, conv4, conv5, conv6 outputs
         (paper: 64, 128, 256, 512, 512, 1024).
@@ -52,6 +55,12 @@ class SMNConfig:
     max_displacement: correlation range in conv2 pixels (paper: 40).
     symmetric: displacements -max..max (the authors') or 0..max.
     full_resolution: add level 0 (DispFullNet); False gives DispNetC (stops at 1/2).
+    corr_activation: LeakyReLU(0.1) on the correlation output (the authors' prototxt has none).
+    iconv_activation: LeakyReLU(0.1) after every ``iconv`` (the authors' prototxt has none).
+    upsample_raw: the prediction upsampled to the next level is the raw one, as in the
+        authors' prototxt; False upsamples the clamped (non-negative) one.
+    The defaults of these three are what checkpoints saved before they existed were
+    trained with; the ``paper`` preset takes the authors' choices.
     """
 
     encoder_channels: tuple[int, ...] = (64, 128, 256, 512, 512, 1024)
@@ -60,6 +69,9 @@ class SMNConfig:
     max_displacement: int = 40
     symmetric: bool = True
     full_resolution: bool = True
+    corr_activation: bool = True
+    iconv_activation: bool = True
+    upsample_raw: bool = False
 
 
 @dataclass(frozen=True)
@@ -107,8 +119,10 @@ _TINY_SMN = SMNConfig(encoder_channels=(8, 16, 32, 48, 64, 96), redir_channels=8
                       decoder_channels=(48, 32, 24, 16, 8, 4), max_displacement=20)
 
 PRESETS: dict[str, SVSConfig] = {
-    # SPEC sections 2-3: 640x192 VSN with the fc top, D = 65; 1280x384 DispFullNet.
-    "paper": SVSConfig(preset="paper"),
+    # paper Sec. 3.2-3.3 and 4.2: 640x192 VSN with the fc top, D = 65; 1280x384 DispFullNet.
+    # The layers as the authors' prototxt has them (docs/method.md, "Deviations" for the rest).
+    "paper": SVSConfig(preset="paper", vsn=VSNConfig(deconv_bias=True),
+                       smn=SMNConfig(corr_activation=False, iconv_activation=False, upsample_raw=True)),
     # Trains on 2 CPU cores; 1.3x (bf16) to 1.7x (fp32) OpenCV SGBM's time per 640x192
     # frame on 2 cores (benchmarks/bench_models.py): 320x96 VSN, D = 33 (the paper's
     # 0.1 x width range), a conv top, 12-channel branches; the SMN at 640x192 with narrow

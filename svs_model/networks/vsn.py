@@ -1,4 +1,4 @@
-"""View synthesis network (SPEC section 2): Deep3D with the SVS changes.
+"""View synthesis network (paper Sec. 3.2): Deep3D with the SVS changes.
 
 left RGB [0, 1] -> VGG16 taps pool1..pool5 (or MobileNetV2's five taps at the same
 strides, ``encoder="mobilenet_v2"``) -> five branches, each upsampled to half the input size
@@ -109,8 +109,9 @@ class ViewSynthesisNet(nn.Module):
             self.top = FcTop(taps[4], (cfg.height // 32, cfg.width // 32), cfg.fc_channels, c)
         else:
             self.top = nn.Sequential(conv_relu(taps[4], c), conv_relu(c, c))
-        self.branch_up = nn.ModuleList(bilinear_deconv(c, k, s, p) for k, s, p in BRANCH_DECONVS)
-        self.head_up = bilinear_deconv(c, 4, 2, 1)
+        self.branch_up = nn.ModuleList(bilinear_deconv(c, k, s, p, bias=cfg.deconv_bias)
+                                       for k, s, p in BRANCH_DECONVS)
+        self.head_up = bilinear_deconv(c, 4, 2, 1, bias=cfg.deconv_bias)
         self.head = nn.Sequential(conv_relu(c, c), nn.Conv2d(c, cfg.num_disparities, 3, padding=1))
         # Start the softmax near uniform: with PyTorch's default init on Caffe-scale
         # (0..255) features the logits' spread is ~30, P starts one-hot, softmax gradients
@@ -181,7 +182,7 @@ def fold_batchnorm(vsn: ViewSynthesisNet) -> ViewSynthesisNet:
     """The same function as ``vsn`` (eval mode) without BatchNorm: every branch conv + BN
     pair becomes one conv with a bias (``torch.nn.utils.fuse_conv_bn_weights``).
 
-    SPEC 2: the authors train the VSN with BN in the pool1..pool4 branches first, then drop
+    paper Sec. 4.2: the authors train the VSN with BN in the pool1..pool4 branches first, then drop
     BN and continue; folding it in keeps what that first stage learned, exactly.
     Returns a new network; ``vsn`` is unchanged. A network without BN is returned copied.
     """
