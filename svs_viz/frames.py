@@ -71,7 +71,8 @@ class CameraSpec:
 
 @dataclass
 class Frame:
-    """One loaded frame. image/right: (H, W, 3) uint8; gt_disparity_px/gt_valid: (H, W)."""
+    """One loaded frame. image/right: (H, W, 3) uint8; gt_disparity_px/gt_valid: (H, W);
+    gt_depth_m: (H, W) metres, 0 = none, when the GT has its own depth (rendered scenes)."""
 
     name: str
     image: np.ndarray
@@ -79,6 +80,7 @@ class Frame:
     right: np.ndarray | None = None
     gt_disparity_px: np.ndarray | None = None
     gt_valid: np.ndarray | None = None
+    gt_depth_m: np.ndarray | None = None
 
 
 @dataclass

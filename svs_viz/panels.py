@@ -18,6 +18,7 @@ DEPTH_CMAP_FLOOR = 0.15
 BEYOND_CAP_RGB = (176, 196, 222)   # light steel blue: beyond the depth cap, or the sky (+inf)
 NO_ESTIMATE_RGB = (0, 0, 0)
 LEGEND_HEIGHT = 40
+GT_MARK_RGB = (0, 170, 70)  # the ground-truth disparity in the P(d) plot
 
 
 def disparity_panel(disparity_px: np.ndarray, max_disp_px: float,
@@ -90,7 +91,8 @@ def net_pixel(u: float, v: float, image_wh: tuple[int, int], net_wh: tuple[int, 
 
 def distribution_plot(prob: np.ndarray, expectation_px: float | None = None,
                       final_px: float | None = None, width: int = 360,
-                      height: int = 170, px_per_channel: float = 1.0) -> np.ndarray:
+                      height: int = 170, px_per_channel: float = 1.0,
+                      gt_px: float | None = None) -> np.ndarray:
     """Bar plot of one pixel's distribution over disparities, the axis in px of the input.
 
     Drawn with cv2 (a few rectangles and lines) so the server needs no plotting library.
@@ -99,6 +101,7 @@ def distribution_plot(prob: np.ndarray, expectation_px: float | None = None,
         prob: (D,) P_d of the pixel; channel d is disparity d * ``px_per_channel`` px of
             the input. expectation_px: sum_d d P_d in input px (yellow line).
         final_px: the final disparity in input px (red line).
+        gt_px: the ground-truth disparity in input px (green dashed line), when known.
     Returns:
         (height, width, 3) uint8 RGB.
     """
@@ -128,6 +131,12 @@ def distribution_plot(prob: np.ndarray, expectation_px: float | None = None,
         if value is not None and np.isfinite(value):
             x = int(left + (float(value) / px_per_channel + 0.5) * bar_w)
             cv2.line(img, (x, top), (x, bottom), colour, 2)
+    if gt_px is not None and np.isfinite(gt_px):
+        x = int(np.clip(left + (float(gt_px) / px_per_channel + 0.5) * bar_w, left, right))
+        for y in range(top, bottom, 8):   # dashed, so it reads apart from the red line
+            cv2.line(img, (x, y), (x, min(y + 4, bottom)), GT_MARK_RGB, 2)
+        cv2.putText(img, "GT", (min(x + 3, right - 16), top + 10), cv2.FONT_HERSHEY_SIMPLEX, 0.35,
+                    GT_MARK_RGB, 1, cv2.LINE_AA)
     return img
 
 

@@ -152,32 +152,54 @@ def view(
     port: Annotated[int, typer.Option(help="HTTP/websocket port of the viewer.")] = 8080,
     depth_cap: DepthCap = 80.0,
     out: Annotated[Path, typer.Option(help="Folder the export button writes clouds to.")] = Path("svs_view_out"),
+    extra_checkpoint: Annotated[list[Path] | None, typer.Option(
+        help="Another checkpoint folder the page offers beside the shipped ones (repeatable).")] = None,
+    shared_uploads: Annotated[bool, typer.Option(
+        help="Let each tab list the images other tabs uploaded (default: each tab sees only its own).")] = False,
     calib: CalibOpt = None, fx: FxOpt = None, fy: FyOpt = None, cx: CxOpt = None, cy: CyOpt = None,
     baseline: BaselineOpt = None,
 ) -> None:
-    """Explore predictions in the browser (viser): panels, P_d slider, cloud, clicks."""
+    """Explore predictions in the browser (viser): 3D view, maps, P_d, scores, uploads."""
     _check_common(depth_cap, fx, fy, cx, cy, baseline, host=host, ports={"--port": port}, backend=backend,
                   precision=precision, device=device, calib=calib)
     from svs_model.cli import options
+    from svs_viz.explorer.server import check_port_free
 
     options.check_writable_dir(out, "--out")
-    from svs_viz.frames import FrameResults, discover_frames, open_pipeline
-    from svs_viz.viser_app import Explorer, check_port_free, serve_forever, start_server
+    check_port_free(host, port)   # the address and port before minutes of model work
+    extra = list(extra_checkpoint or [])
+    from svs_model.checkpoint import resolve_checkpoint
 
-    check_port_free(host, port)
+    for folder in extra:
+        resolve_checkpoint(folder)
+    import shutil
+
+    from svs_viz import viser_app
+    from svs_viz.explorer.models import cli_model_choice
+    from svs_viz.frames import FrameResults, discover_frames, open_pipeline
+
     sources = discover_frames(inputs, right, gt)
     progress(f"svs view: {len(sources)} frame(s); loading the model ...")
     pipeline = open_pipeline(checkpoint, backend, precision, device)
     spec = _camera_spec(calib, fx, fy, cx, cy, baseline)
     results = FrameResults(sources, pipeline, spec)
     progress(f"svs view: predicting {sources[0].name} (the others when you open them) ...")
-    results(0)  # fail on a bad first frame before a server starts
+    first = results(0)  # fail on a bad first frame before a server starts
+    models = cli_model_choice(checkpoint, extra, pipeline, backend, precision, device)
     progress("svs view: starting the viewer ...")
-    server = start_server(host, port)
-    Explorer(server, results, len(results), results.names, out_dir=out, depth_cap_m=depth_cap,
-             pipeline=pipeline, camera_spec=spec)
-    typer.echo(f"svs view: http://{host}:{port}  (Ctrl+C to stop)")
-    serve_forever(server)
+    server = viser_app.start_server(host, port)
+    app = None
+    try:
+        app = viser_app.ExplorerApp(
+            server, lambda i: results(i).frame, results.names, models, out_dir=out,
+            depth_cap_m=depth_cap, seed_results={0: first}, camera_spec=spec,
+            shared_uploads=shared_uploads)
+        typer.echo(f"svs view: http://{host}:{port}  (Ctrl+C to stop)")
+        viser_app.serve_forever(server)   # the finally below removes the temp folder
+    finally:   # an error before serving: the server and the temp folder go too
+        if app is not None:
+            shutil.rmtree(app.temp_dir, ignore_errors=True)
+        server.stop()
 
 
 def export(
@@ -266,8 +288,12 @@ def demo(
                        "uploaded to the viewer; --no-serve starts none")
     if calib is not None and not calib.exists():  # an upload would find out only in the page
         raise SVSError(f"{calib}: --calib not found")
+    import shutil
+
+    from svs_viz import viser_app
     from svs_viz.demo import print_outputs, run_demo
-    from svs_viz.viser_app import Explorer, check_port_free, serve_forever, start_server
+    from svs_viz.explorer.models import cli_model_choice
+    from svs_viz.explorer.server import check_port_free
 
     if not no_serve:
         check_port_free(host, port)
@@ -277,9 +303,18 @@ def demo(
     if no_serve:
         return
     progress("svs demo: starting the viewer ...")
-    server = start_server(host, port)
+    server = viser_app.start_server(host, port)
     res = outputs.results
-    Explorer(server, lambda i: res[i], len(res), [r.frame.name for r in res],
-             out_dir=out, depth_cap_m=depth_cap, pipeline=outputs.pipeline, camera_spec=spec)
-    typer.echo(f"svs demo: http://{host}:{port}  (Ctrl+C to stop)")
-    serve_forever(server)
+    models = cli_model_choice(checkpoint, [], outputs.pipeline, backend, precision, device)
+    app = None
+    try:
+        app = viser_app.ExplorerApp(
+            server, lambda i: res[i].frame, [r.frame.name for r in res], models, out_dir=out,
+            depth_cap_m=depth_cap, seed_results=dict(enumerate(res)), camera_spec=spec,
+            examples=False)
+        typer.echo(f"svs demo: http://{host}:{port}  (Ctrl+C to stop)")
+        viser_app.serve_forever(server)   # the finally below removes the temp folder
+    finally:
+        if app is not None:
+            shutil.rmtree(app.temp_dir, ignore_errors=True)
+        server.stop()

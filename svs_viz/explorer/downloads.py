@@ -1,0 +1,76 @@
+"""What the Download buttons send: each file goes through the same writer as the command
+line's, into the server's private temp folder, then into memory and the browser."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from svs_model.errors import SVSError
+from svs_viz.export import Cloud, depth_mesh, write_cloud, write_mesh
+from svs_viz.frames import FrameResult
+
+DOWNLOADS = {
+    "ply": "cloud as shown (PLY)",
+    "glb": "mesh of the depth grid (GLB)",
+    "disparity_png": "disparity (KITTI 16-bit PNG)",
+    "depth_png": "depth (16-bit PNG, mm)",
+    "depth_npy": "depth (.npy, metres)",
+    "prob_npz": "probability volume (.npz)",
+}
+
+
+def depth_png_mm(depth_m: np.ndarray) -> np.ndarray:
+    """(H, W) metres -> uint16 millimetres; 0 = no depth in the format's range (no estimate,
+    +inf / sky, or beyond 65.534 m)."""
+    z = np.asarray(depth_m, np.float64)
+    ok = np.isfinite(z) & (z > 0) & (z * 1000.0 < 65534.5)
+    return np.where(ok, np.round(np.where(ok, z, 0) * 1000.0), 0).astype(np.uint16)
+
+
+def make_download(kind: str, folder: Path, slug: str, frame_name: str, result: FrameResult,
+                  method: str, cloud: Cloud, depth_cap_m: float, edge: float,
+                  max_entropy: float | None) -> tuple[str, bytes]:
+    """(file name, bytes) of download ``kind`` (a key of DOWNLOADS) for ``method`` of
+    ``result``; ``cloud`` is the cloud as shown. The file is removed from ``folder``."""
+    from svs_model.io_utils import save_npy, write_kitti_disparity
+
+    res = result
+    folder.mkdir(parents=True, exist_ok=True)
+    if kind == "ply":
+        path = write_cloud(folder / f"{slug}_cloud.ply", cloud)
+    elif kind == "glb":
+        keep = res.keep(method, edge, max_entropy)
+        mesh = depth_mesh(res.depth_m(method), res.frame.camera, res.frame.image,
+                          res.disparities[method], keep, depth_cap_m, edge, res.native_width(method))
+        path = write_mesh(folder / f"{slug}_mesh.glb", mesh)
+    elif kind == "disparity_png":
+        path = folder / f"{slug}_disparity_x256.png"
+        write_kitti_disparity(path, np.where(res.valid[method], res.disparities[method], 0.0))
+    elif kind == "depth_png":
+        import cv2
+
+        path = folder / f"{slug}_depth_mm.png"
+        if not cv2.imwrite(str(path), depth_png_mm(res.depth_m(method))):
+            raise SVSError(f"{path.name}: cannot write the depth PNG")
+    elif kind == "depth_npy":
+        path = folder / f"{slug}_depth_m.npy"
+        save_npy(path, res.depth_m(method).astype(np.float32))
+    elif kind == "prob_npz":
+        pred = res.prediction
+        path = folder / f"{frame_name}_prob_volume.npz"
+        h, w = res.frame.image.shape[:2]
+        np.savez_compressed(
+            path, prob_volume=pred.prob_volume.astype(np.float16),
+            disparity_px_of_channel=(np.arange(pred.num_disparities)
+                                     * w / pred.prob_volume.shape[2]).astype(np.float32),
+            image_size_wh=np.array((w, h)), fx_px=res.frame.camera.fx,
+            baseline_m=res.frame.camera.baseline_m)
+    else:
+        raise SVSError(f"unknown download {kind!r}")
+    try:
+        data = path.read_bytes()
+    finally:
+        path.unlink(missing_ok=True)
+    return path.name, data
