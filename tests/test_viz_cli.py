@@ -160,3 +160,51 @@ def test_export_writes_a_glb_mesh(tmp_path, folder, fake_pipeline):
     assert (g.vertices[:, 2] < 0).all()    # glTF axes: the camera looks down -z
     bad = runner.invoke(app, ["export", str(folder / "000000.png"), "--out", str(tmp_path / "m.obj")])
     assert isinstance(bad.exception, SVSError) and ".glb" in str(bad.exception)
+
+
+@pytest.mark.parametrize("host, says", [("999.1.1.1", "not a valid address"),
+                                        ("8.8.8.8", "this machine has no such address")])
+def test_view_bad_host_names_the_address(folder, host, says):
+    proc = subprocess.run([SVS_BIN, "view", str(folder), "--host", host, "--port", str(_free_port())],
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2
+    last = proc.stderr.strip().splitlines()[-1]
+    assert last.startswith("error: ") and says in last and "in use" not in proc.stderr
+    assert "Traceback" not in proc.stderr
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.mark.parametrize("signum", ["SIGTERM", "SIGINT"])
+def test_view_stops_on_signals_and_removes_its_temp_folder(tmp_path, folder, fake_pipeline,
+                                                            monkeypatch, signum):
+    import os
+    import signal
+    import tempfile
+    import threading
+
+    scratch = tmp_path / "tmp"
+    scratch.mkdir()
+    monkeypatch.setattr(tempfile, "tempdir", str(scratch))
+    done = threading.Event()
+
+    def send_when_serving():   # once serve_forever has its handlers, never before
+        while not done.wait(0.1):
+            if signal.getsignal(signal.SIGTERM) not in (signal.SIG_DFL, None):
+                os.kill(os.getpid(), getattr(signal, signum))
+                return
+
+    sender = threading.Thread(target=send_when_serving, daemon=True)
+    sender.start()
+    try:
+        result = runner.invoke(app, ["view", str(folder), "--port", str(_free_port()),
+                                     "--out", str(tmp_path / "out")])
+    finally:
+        done.set()
+    assert result.exit_code == 0, (result.output, result.exception)
+    assert "http://127.0.0.1" in result.output
+    assert not list(scratch.glob("svs-view-*"))   # nothing left behind

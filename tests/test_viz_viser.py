@@ -1,5 +1,6 @@
-"""Server-side tests of the viser explorer: GUI values drive the scene, callbacks survive
-exceptions, the port is checked, clicks map to pixels, export writes the shown cloud."""
+"""Server-side tests of the viser explorer (one session on the server-wide widgets): GUI
+values drive the scene, callbacks survive exceptions, the port is checked, clicks map to
+pixels, export writes the shown cloud, uploads become frames, downloads are readable."""
 
 from __future__ import annotations
 
@@ -16,7 +17,7 @@ from svs_viz.clean import upsample_nearest
 from svs_viz.export import read_cloud
 from svs_viz.frames import GROUND_TRUTH, SVS, Frame, compute_methods
 from svs_viz.panels import LEGEND_HEIGHT
-from svs_viz.viser_app import Explorer, check_port_free, start_server
+from svs_viz.explorer import ExplorerApp, ModelChoice, check_port_free, start_server
 
 H, W = 96, 320
 NET_WH, D = (160, 48), 17
@@ -42,19 +43,26 @@ def make_results(n: int = 2):
     return out
 
 
+def make_session(results, out_dir, pipeline=None):
+    """A session over ``results`` on a fresh server's server-wide widgets."""
+    server = start_server("127.0.0.1", free_port())
+    models = ModelChoice("fake", pipeline or FakePipeline(NET_WH, D))
+    app = ExplorerApp(server, lambda i: results[i].frame, [f"{'ab'[i]}" for i in range(len(results))],
+                      models, out_dir=out_dir, seed_results=dict(enumerate(results)), examples=False,
+                      per_tab=False)
+    return app.server_session()
+
+
 @pytest.fixture(scope="module")
 def app(tmp_path_factory):
-    results = make_results()
-    server = start_server("127.0.0.1", free_port())
-    explorer = Explorer(server, lambda i: results[i], len(results), ["a", "b"],
-                        out_dir=tmp_path_factory.mktemp("export"), depth_cap_m=80.0)
-    yield explorer
-    server.stop()
+    session = make_session(make_results(), tmp_path_factory.mktemp("export"))
+    yield session
+    session.app.server.stop()
 
 
 def test_binds_localhost_and_serves(app):
-    assert app.server.get_host() == "127.0.0.1"
-    with urllib.request.urlopen(f"http://127.0.0.1:{app.server.get_port()}/", timeout=10) as r:
+    assert app.app.server.get_host() == "127.0.0.1"
+    with urllib.request.urlopen(f"http://127.0.0.1:{app.app.server.get_port()}/", timeout=10) as r:
         assert r.status == 200
 
 
@@ -135,7 +143,7 @@ def test_select_pixel_plots_distribution(app):
     assert not np.array_equal(before, app.pixel_plot.image)
     un, vn = (100 + 0.5) * NET_WH[0] / W - 0.5, (60 + 0.5) * NET_WH[1] / H - 0.5
     peak = peak_disparity(NET_WH[1], NET_WH[0], D)[round(vn), round(un)]
-    assert f"argmax d = {round(peak)}" in app.pixel_md.content
+    assert f"argmax d = {round(peak)}" in app.pixel_table_md.content
 
 
 def test_navigation_changes_frame(app):
@@ -158,7 +166,7 @@ def test_callback_exception_is_survived(app, monkeypatch):
     assert "injected failure" in app.status_md.content
     monkeypatch.undo()
     app.channel.value = 2
-    with urllib.request.urlopen(f"http://127.0.0.1:{app.server.get_port()}/", timeout=10) as r:
+    with urllib.request.urlopen(f"http://127.0.0.1:{app.app.server.get_port()}/", timeout=10) as r:
         assert r.status == 200
 
 
@@ -184,12 +192,9 @@ def test_port_in_use_is_one_line_error():
 
 @pytest.fixture(scope="module")
 def upload_app(tmp_path_factory):
-    results = make_results(1)
-    server = start_server("127.0.0.1", free_port())
-    explorer = Explorer(server, lambda i: results[i], 1, ["a"], pipeline=FakePipeline(NET_WH, D),
-                        out_dir=tmp_path_factory.mktemp("export"))
-    yield explorer
-    server.stop()
+    session = make_session(make_results(1), tmp_path_factory.mktemp("export"))
+    yield session
+    session.app.server.stop()
 
 
 def _png(image: np.ndarray) -> bytes:
@@ -204,9 +209,9 @@ def test_upload_adds_a_frame_with_every_panel(upload_app):
     app = upload_app
     before = {k: v.image.copy() for k, v in app.panels.items()}
     img = textured_image(150, 600, seed=7)
-    index = app.add_upload("my photo.png", _png(img))
-    assert index == 1 and app.index == 1 and app.frame_count == 2
-    assert app.frame_names[-1] == "my photo" and app.frame_pick.value == "my photo"
+    key = app.add_upload("my photo.png", _png(img))
+    assert key == app.frame_keys[1] and app.index == 1 and len(app.frame_keys) == 2
+    assert app.app.frame_name(key) == "my photo" and app.frame_pick.value == "my photo"
     np.testing.assert_array_equal(app.result.frame.image, img)
     for name in ("input", "disparity", "depth", "entropy"):
         assert app.panels[name].image.shape[1] == 600, name     # the upload's own size
@@ -240,23 +245,25 @@ def test_upload_with_fx_baseline_and_odd_aspect_notes(upload_app):
 ])
 def test_bad_uploads_are_refused_with_a_message(upload_app, content, message):
     app = upload_app
-    n, index = app.frame_count, app.index
+    n, index = len(app.frame_keys), app.index
 
     class Event:
         client = None
+        target = app.upload_image
 
     app.upload_image._impl.value = type(app.upload_image.value)("bad.png", content)
-    app._on_upload_image(Event())
-    assert app.frame_count == n and app.index == index
+    app.on_upload_image(Event())
+    assert app.app.queue.join()
+    assert len(app.frame_keys) == n and app.index == index
     assert "error" in app.upload_md.content and message in app.upload_md.content
-    with urllib.request.urlopen(f"http://127.0.0.1:{app.server.get_port()}/", timeout=10) as r:
+    with urllib.request.urlopen(f"http://127.0.0.1:{app.app.server.get_port()}/", timeout=10) as r:
         assert r.status == 200
 
 
 def test_too_large_upload_is_refused(upload_app, monkeypatch):
-    import svs_viz.viser_app as va
+    import svs_viz.explorer.uploads as up
 
-    monkeypatch.setattr(va, "MAX_UPLOAD_PIXELS", 100 * 100)
+    monkeypatch.setattr(up, "MAX_UPLOAD_PIXELS", 100 * 100)
     with pytest.raises(SVSError, match="too large"):
         upload_app.add_upload("big.png", _png(textured_image(200, 200)))
 
@@ -265,7 +272,7 @@ def test_downloads_are_readable(upload_app, tmp_path):
     import cv2
 
     app = upload_app
-    app.show_frame(0)
+    app.show_frame(app.frame_keys[0])
     name, data = app.download("ply")
     assert name.endswith(".ply")
     (tmp_path / name).write_bytes(data)
@@ -318,15 +325,15 @@ def test_colour_options_follow_the_method(app):
 
 
 def test_pick_marks_the_pixel_and_lists_every_method(app):
-    app.show_frame(0)
+    app.show_frame(app.frame_keys[0])
     before = app.panels["input"].image.copy()
     app.select_pixel(100, 60)
     assert app.marker is not None
     assert not np.array_equal(before, app.panels["input"].image)    # the cross-hair
     for method in app.result.methods:
-        assert method in app.pixel_md.content
-    assert "VSN" not in app.pixel_md.content and "px" in app.pixel_md.content
-    app.show_frame(0)
+        assert method in app.pixel_table_md.content
+    assert "VSN" not in app.pixel_table_md.content and "px" in app.pixel_table_md.content
+    app.show_frame(app.frame_keys[0])
     assert app.marker is None and app.selected_pixel is None
 
 

@@ -62,3 +62,27 @@ def textured_image(h: int, w: int, seed: int = 0) -> np.ndarray:
     rng = np.random.default_rng(seed)
     small = rng.integers(0, 255, (max(h // 8, 2), max(w // 8, 2), 3), dtype=np.uint8)
     return cv2.resize(small, (w, h), interpolation=cv2.INTER_LINEAR)
+
+
+def png_bomb(path, side: int = 20000, rows_per_chunk: int = 500) -> None:
+    """Write a valid ``side`` x ``side`` RGB PNG of zeros: a few hundred KB on disk, but
+    side * side * 3 bytes (1.2 GB at 20000) once decoded. Written row block by row block
+    so making it never holds the image."""
+    import struct
+    import zlib
+
+    def chunk(kind: bytes, data: bytes) -> bytes:
+        return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data))
+
+    comp = zlib.compressobj(9)
+    block = (b"\x00" + bytes(side * 3)) * rows_per_chunk
+    parts = []
+    for start in range(0, side, rows_per_chunk):
+        n = min(rows_per_chunk, side - start)
+        parts.append(comp.compress(block if n == rows_per_chunk else block[: n * (side * 3 + 1)]))
+    parts.append(comp.flush())
+    with open(path, "wb") as f:
+        f.write(b"\x89PNG\r\n\x1a\n")
+        f.write(chunk(b"IHDR", struct.pack(">IIBBBBB", side, side, 8, 2, 0, 0, 0)))
+        f.write(chunk(b"IDAT", b"".join(parts)))
+        f.write(chunk(b"IEND", b""))
