@@ -1,23 +1,22 @@
 """The explorer in a real browser: Playwright on Debian's Chromium (software WebGL).
 
-Drags the disparity-channel slider and the depth cap with the keyboard and checks that the
-server state follows and that the rendered page changes (screenshot difference)."""
+Each tab gets its own session; these tests drive pages and check both the server's
+session state and what the page shows."""
 
 from __future__ import annotations
 
-import io
+import re
 import socket
 import time
 from pathlib import Path
 
 import numpy as np
 import pytest
-from viz_fakes import FakePipeline, textured_image
+from viz_fakes import FakePipeline, png_bomb, textured_image
 
 from svs_model.camera import kitti_default_camera
-from svs_viz.frames import Frame, compute_methods
-from svs_viz.panels import LEGEND_HEIGHT
-from svs_viz.viser_app import Explorer, start_server
+from svs_viz.explorer import ExplorerApp, ModelChoice, start_server
+from svs_viz.frames import SVS, Frame
 
 CHROMIUM = Path("/usr/bin/chromium")
 CHROMIUM_ARGS = ["--use-gl=angle", "--use-angle=swiftshader", "--enable-unsafe-swiftshader",
@@ -32,14 +31,7 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
-def _shot(page) -> np.ndarray:
-    import cv2
-
-    png = page.screenshot()
-    return cv2.imdecode(np.frombuffer(io.BytesIO(png).getvalue(), np.uint8), cv2.IMREAD_COLOR)
-
-
-def _wait_until(cond, timeout_s: float = 20.0) -> bool:
+def _wait_until(cond, timeout_s: float = 30.0) -> bool:
     t0 = time.time()
     while time.time() - t0 < timeout_s:
         if cond():
@@ -48,128 +40,195 @@ def _wait_until(cond, timeout_s: float = 20.0) -> bool:
     return False
 
 
+def _rss_mb() -> float:
+    for line in Path("/proc/self/status").read_text().splitlines():
+        if line.startswith("VmRSS:"):
+            return int(line.split()[1]) / 1024
+    return float("nan")
+
+
+class ScaledPipeline(FakePipeline):
+    """A second "checkpoint": the fake's disparities times ``scale``."""
+
+    def __init__(self, scale: float, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        self.scale = scale
+
+    def predict(self, image_rgb_uint8, right=None, camera=None, mode="svs"):
+        pred = super().predict(image_rgb_uint8, right, camera, mode)
+        pred.disparity_px = pred.disparity_px * self.scale
+        return pred
+
+
 @pytest.fixture(scope="module")
-def explorer(tmp_path_factory):
-    pipe = FakePipeline((320, 96), 33)
-    img = textured_image(192, 640)
-    res = compute_methods(pipe, Frame("f", img, kitti_default_camera(640, 192)))
+def served(tmp_path_factory):
+    frames = [Frame("street", textured_image(192, 640), kitti_default_camera(640, 192))]
+    pipes = {"fake-a": FakePipeline((320, 96), 33), "fake-b": ScaledPipeline(0.5, (320, 96), 33)}
+    models = ModelChoice("fake-a", pipes["fake-a"], list(pipes), pipes.__getitem__)
     server = start_server("127.0.0.1", _free_port())
-    app = Explorer(server, lambda i: res, 1, out_dir=tmp_path_factory.mktemp("out"), pipeline=pipe)
+    app = ExplorerApp(server, lambda i: frames[i], ["street"], models,
+                      out_dir=tmp_path_factory.mktemp("out"), examples=False)
     yield app
     server.stop()
 
 
-def _open(browser, app):
-    page = browser.new_page(viewport={"width": 1400, "height": 900}, accept_downloads=True)
+@pytest.fixture(scope="module")
+def browser():
+    if not CHROMIUM.exists():
+        pytest.skip("Debian's chromium is not installed (apt-get install -y chromium)")
+    from playwright.sync_api import sync_playwright
+
+    with sync_playwright() as p:
+        b = p.chromium.launch(executable_path=str(CHROMIUM), args=CHROMIUM_ARGS)
+        yield b
+        b.close()
+
+
+def _open(browser, app, width: int = 1600, height: int = 1000):
+    """A new browser context (a separate visitor) on the page; (page, its session)."""
+    before = set(app.sessions)
+    context = browser.new_context(viewport={"width": width, "height": height}, accept_downloads=True)
+    page = context.new_page()
     page.goto(f"http://127.0.0.1:{app.server.get_port()}/")
-    page.get_by_role("slider").first.wait_for(timeout=60_000)
-    return page
+    page.get_by_role("slider").first.wait_for(timeout=180_000)   # a loaded 2-core machine
+    assert _wait_until(lambda: set(app.sessions) - before, 60)
+    session = app.sessions[next(iter(set(app.sessions) - before))]
+    return page, session
 
 
 def _upload(page, handle, path: Path) -> None:
     page.locator(f"[id='file_upload_{handle._impl.uuid}']").set_input_files(str(path))
 
 
-def test_upload_download_and_a_corrupt_upload(explorer, tmp_path):
-    if not CHROMIUM.exists():
-        pytest.skip("Debian's chromium is not installed (apt-get install -y chromium)")
-    from playwright.sync_api import sync_playwright
-
-    from svs_model.io_utils import write_image_rgb
-    from svs_viz.export import read_cloud
-
-    app = explorer
-    photo = tmp_path / "street.png"
-    write_image_rgb(photo, textured_image(300, 900, seed=5))
-    corrupt = tmp_path / "broken.png"
-    corrupt.write_bytes(b"\x89PNG\r\n\x1a\n" + bytes(200))
-    with sync_playwright() as p:
-        browser = p.chromium.launch(executable_path=str(CHROMIUM), args=CHROMIUM_ARGS)
-        page = _open(browser, app)
-        assert _wait_until(lambda: len(app.server.get_clients()) >= 1)
-        n0, panel0 = app.frame_count, app.panels["disparity"].image.copy()
-
-        # an upload from the page becomes a new frame with its own panels
-        _upload(page, app.upload_image, photo)
-        # the message is written once the frame is shown
-        assert _wait_until(lambda: "street.png" in app.upload_md.content, 60)
-        assert app.frame_count == n0 + 1 and app.index == n0
-        assert app.result.frame.image.shape == (300, 900, 3)
-        # panels at the upload's aspect: 640 x 213 plus the colour bar
-        assert app.panels["disparity"].image.shape[:2] == (213 + LEGEND_HEIGHT, 640)
-        assert panel0.shape != app.panels["disparity"].image.shape
-        page.get_by_text("street.png").first.wait_for(timeout=20_000)   # the page says so
-
-        # a corrupt file: a message in the page, no new frame, the server keeps serving
-        _upload(page, app.upload_image, corrupt)
-        assert _wait_until(lambda: "not a readable image" in app.upload_md.content, 30)
-        page.get_by_text("not a readable image").first.wait_for(timeout=20_000)
-        assert app.frame_count == n0 + 1
-        page2 = _open(browser, app)   # a new tab is still served
-
-        # the PLY download button gives the browser a file open3d reads
-        with page2.expect_download(timeout=60_000) as info:
-            page2.locator(f"[id='{app.download_buttons['ply']._impl.uuid}']").click()
-        path = tmp_path / info.value.suggested_filename
-        info.value.save_as(path)
-        assert path.suffix == ".ply"
-        pts, _ = read_cloud(path)
-        assert len(pts) == app.visible_points > 0
-        browser.close()
-
-
-def _slider_of(page, sliders, handle):
-    """The page's slider that drives ``handle``: nudge each one and see which value moves
-    (viser's sliders carry no accessible name)."""
-    for i in range(sliders.count()):
-        before = handle.value
-        sliders.nth(i).focus()
-        page.keyboard.press("ArrowLeft")
-        page.wait_for_timeout(300)
-        moved = handle.value != before
-        page.keyboard.press("ArrowRight")
-        page.wait_for_timeout(300)
-        if moved:
-            _wait_until(lambda v=before: handle.value == v, 5)
-            return sliders.nth(i)
-    raise AssertionError(f"no slider in the page drives {handle.label}")
-
-
-def test_sliders_drive_the_page(explorer):
-    if not CHROMIUM.exists():
-        pytest.skip("Debian's chromium is not installed (apt-get install -y chromium)")
-    from playwright.sync_api import sync_playwright
-
-    with sync_playwright() as p:
-        browser = p.chromium.launch(executable_path=str(CHROMIUM), args=CHROMIUM_ARGS)
-        page = browser.new_page(viewport={"width": 1280, "height": 800})
-        page.goto(f"http://127.0.0.1:{explorer.server.get_port()}/")
-        sliders = page.get_by_role("slider")
-        sliders.first.wait_for(timeout=60_000)
-        assert _wait_until(lambda: len(explorer.server.get_clients()) >= 1)
-        page.wait_for_timeout(3000)  # let the scene render
-        before = _shot(page)
-
-        channel0 = explorer.channel.value
-        _slider_of(page, sliders, explorer.channel).focus()
-        for _ in range(8):
-            page.keyboard.press("ArrowRight")
-        assert _wait_until(lambda: explorer.channel.value == channel0 + 8)
+def test_layout_title_and_3d_view_width(served, browser):
+    for width, height in ((1600, 1000), (1280, 720)):
+        page, _ = _open(browser, served, width, height)
         page.wait_for_timeout(1500)
-        after_channel = _shot(page)
-        assert np.abs(after_channel.astype(int) - before.astype(int)).sum() > 0
+        assert "svs" in page.title() and "depth" in page.title()
+        page.get_by_text("svs: depth from one image").first.wait_for(timeout=20_000)
+        page.get_by_text("checkpoint fake-a").first.wait_for(timeout=20_000)
+        box = page.locator("canvas").first.bounding_box()
+        assert box is not None and box["width"] >= 0.55 * width, (width, box)
+        page.context.close()
 
-        points0 = explorer.visible_points
-        _slider_of(page, sliders, explorer.depth_cap).focus()
-        page.keyboard.press("Home")   # depth cap -> its minimum
-        assert _wait_until(lambda: explorer.visible_points < points0)
-        page.wait_for_timeout(2000)
-        after_cap = _shot(page)
-        assert np.abs(after_cap.astype(int) - after_channel.astype(int)).sum() > 0
 
-        # a second tab is served too (the scene is global)
-        page2 = browser.new_page()
-        page2.goto(f"http://127.0.0.1:{explorer.server.get_port()}/")
-        page2.get_by_role("slider").first.wait_for(timeout=60_000)
-        assert _wait_until(lambda: len(explorer.server.get_clients()) >= 2)
-        browser.close()
+def test_two_visitors_upload_at_the_same_moment(served, browser, tmp_path):
+    from svs_model.io_utils import write_image_rgb
+
+    paths = []
+    for i, (h, w) in enumerate(((150, 500), (210, 420))):
+        paths.append(tmp_path / f"visitor{i}.png")
+        write_image_rgb(paths[-1], textured_image(h, w, seed=10 + i))
+    (pa, sa), (pb, sb) = _open(browser, served), _open(browser, served)
+    for page in (pa, pb):
+        page.get_by_role("tab", name="Upload").first.click()
+    _upload(pa, sa.upload_image, paths[0])
+    _upload(pb, sb.upload_image, paths[1])
+    assert _wait_until(lambda: len(served.uploads.of(sa.state.client_id)) == 1
+                       and len(served.uploads.of(sb.state.client_id)) == 1, 90)
+    assert served.queue.join(90)
+    # each sees its own image, neither the other's; nothing lost or doubled
+    assert sa.image_wh == (500, 150) and sb.image_wh == (420, 210)
+    names_a = [served.frame_name(k) for k in sa.frame_keys]
+    names_b = [served.frame_name(k) for k in sb.frame_keys]
+    assert names_a == ["street", "visitor0"] and names_b == ["street", "visitor1"]
+    pa.get_by_text("visitor0").first.wait_for(timeout=20_000)
+    pb.get_by_text("visitor1").first.wait_for(timeout=20_000)
+    assert pa.get_by_text("visitor1").count() == 0 and pb.get_by_text("visitor0").count() == 0
+    pa.context.close()
+    pb.context.close()
+    assert _wait_until(lambda: len(served.uploads) == 0)   # closed tabs take their uploads
+
+
+def test_switching_the_checkpoint_changes_the_depth(served, browser):
+    page, s = _open(browser, served)
+    depth0 = s.panels["depth"].image.copy()
+    disp0 = s.result.disparities[SVS].copy()
+    page.get_by_role("tab", name="Frame").first.click()
+    # the checkpoint dropdown is a Mantine select: open it and pick the other name
+    page.locator("input[value='fake-a']").first.click()
+    page.get_by_role("option", name="fake-b").first.click()
+    assert _wait_until(lambda: s.state.model == "fake-b" and "re-run in" in s.status_md.content)
+    np.testing.assert_allclose(s.result.disparities[SVS], disp0 * 0.5, rtol=1e-5)
+    assert not np.array_equal(depth0, s.panels["depth"].image)
+    page.get_by_text("checkpoint fake-b").first.wait_for(timeout=20_000)
+    page.context.close()
+
+
+def test_keys_in_controls_do_not_move_the_camera_and_maps_are_clickable(served, browser):
+    page, s = _open(browser, served, 1280, 720)
+    page.wait_for_timeout(2000)
+    client = served.server.get_clients()[s.state.client_id]
+    before = np.array(client.camera.position)
+    page.get_by_role("tab", name="Maps").first.click()
+    channel0 = s.channel.value
+    slider = page.get_by_role("slider").nth(0)
+    for i in range(page.get_by_role("slider").count()):   # the disparity-channel slider
+        slider = page.get_by_role("slider").nth(i)
+        if slider.get_attribute("aria-valuemax") == str(s.channel.max):
+            break
+    slider.focus()
+    for _ in range(6):
+        page.keyboard.press("ArrowRight")
+    assert _wait_until(lambda: s.channel.value == channel0 + 6)
+    page.wait_for_timeout(1500)
+    np.testing.assert_allclose(np.array(client.camera.position), before, atol=1e-6)
+    # a click on the depth map picks its pixel
+    label = page.get_by_text("depth", exact=True).first
+    img = label.locator("xpath=following-sibling::*[1]//img")
+    box = img.bounding_box()
+    img.click(position={"x": box["width"] * 0.25, "y": box["height"] * 0.3})
+    assert _wait_until(lambda: s.selected_pixel is not None)
+    u, v = s.selected_pixel
+    assert abs(u - 0.25 * 640) <= 8 and abs(v - 0.3 * 232 * 640 / 640) <= 20
+    page.context.close()
+
+
+def test_png_bomb_is_refused_and_memory_stays_flat(served, browser, tmp_path):
+    bomb = tmp_path / "bomb.png"
+    png_bomb(bomb, 20000)
+    page, s = _open(browser, served)
+    page.get_by_role("tab", name="Upload").first.click()
+    rss0 = _rss_mb()
+    _upload(page, s.upload_right, bomb)
+    _upload(page, s.upload_image, bomb)
+    assert _wait_until(lambda: s.upload_md.content.count("20000x20000") >= 1, 60)
+    assert served.queue.join(60)
+    assert "nothing was decoded" in s.upload_md.content
+    assert _rss_mb() - rss0 < 300
+    assert s.state.pending_right is None and served.uploads.of(s.state.client_id) == []
+    page.get_by_text(re.compile("20000x20000")).first.wait_for(timeout=20_000)
+    page.context.close()
+
+
+def test_on_page_d1_equals_svs_eval(tmp_path, browser):
+    """The default checkpoint on svs eval's first synth test scene: the page's D1-all of SVS
+    is the one `svs eval --json` writes."""
+    import json
+    import subprocess
+    import sys
+
+    from svs_model.eval import runner as ev
+    from svs_viz.explorer.models import ModelChoice as MC
+    from svs_viz.frames import open_pipeline
+
+    out = tmp_path / "eval.json"
+    svs = str(Path(sys.executable).with_name("svs"))
+    subprocess.run([svs, "eval", "--dataset", "synth", "--num", "1", "--size", "640x192",
+                    "--json", str(out)], check=True, capture_output=True, timeout=600)
+    expected = json.loads(out.read_text())["d1_all"]
+    s0 = ev.open_dataset("synth", None, num=1, size_wh=(640, 192))[0]
+    frame = Frame("synth_test_0", s0.left, s0.camera, s0.right, s0.disparity_px, s0.valid, s0.depth_m)
+    server = start_server("127.0.0.1", _free_port())
+    try:
+        app = ExplorerApp(server, lambda i: frame, ["synth_test_0"], MC("default", open_pipeline(None)),
+                          out_dir=tmp_path, examples=False, can_upload=False)
+        page, s = _open(browser, app)
+        row = page.locator("tr", has_text="SVS").first
+        row.wait_for(timeout=30_000)
+        cells = row.locator("td").all_inner_texts()
+        assert float(cells[1]) == pytest.approx(round(expected, 2), abs=1e-9)
+        assert s.scores[SVS]["d1_all"] == pytest.approx(expected, abs=1e-9)
+        page.context.close()
+    finally:
+        server.stop()
