@@ -73,9 +73,9 @@ def main(out: Annotated[Path, typer.Option()] = Path("docs/images"),
     from playwright.sync_api import sync_playwright
 
     from svs_viz.demo import run_demo
+    from svs_viz.explorer import ExplorerApp, ModelChoice, start_server
     from svs_viz.frames import open_pipeline
     from svs_viz.rerun_log import serve_rrd, stop_server
-    from svs_viz.viser_app import Explorer, start_server
 
     if fake:
         sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
@@ -92,26 +92,31 @@ def main(out: Annotated[Path, typer.Option()] = Path("docs/images"),
         print(f"showing the real frame {real} first")
         res.insert(0, first)
     server = start_server("127.0.0.1", free_port())
-    app = Explorer(server, lambda i: res[i], len(res), [r.frame.name for r in res], out_dir=work,
-                   pipeline=pipeline)
-    if app.visible_points == 0 and "ground truth" in app.method.options:
-        print("note: the SVS cloud is empty (untrained weights?); showing the ground-truth cloud")
-        app.method.value = "ground truth"
-    app.depth_cap.value = 50.0
-    app.colour_mode.value = "RGB"
-    h, w = res[0].frame.image.shape[:2]
-    app.select_pixel(int(w * 0.6), int(h * 0.75))
-    app.reset_view()
+    from svs_model.config import DEFAULT_CHECKPOINT
+
+    name = checkpoint or ("fake" if fake else DEFAULT_CHECKPOINT)
+    app = ExplorerApp(server, lambda i: res[i].frame, [r.frame.name for r in res],
+                      ModelChoice(name, pipeline), out_dir=work, seed_results=dict(enumerate(res)))
     web_port, grpc_port = free_port(), free_port()
     proc = serve_rrd(outputs.rrd, "127.0.0.1", web_port, grpc_port, wait=False)
     try:
         with sync_playwright() as p:
             browser = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)
-            page = browser.new_page(viewport={"width": 1400, "height": 860})
+            page = browser.new_page(viewport={"width": 1600, "height": 1000})
             page.goto(f"http://127.0.0.1:{server.get_port()}/")
-            page.get_by_role("slider").first.wait_for(timeout=60_000)
-            page.wait_for_timeout(6000)
-            save_small_png(page.screenshot(), out / "viser_explorer.png")
+            page.get_by_role("slider").first.wait_for(timeout=180_000)
+            while not app.sessions:
+                time.sleep(0.2)
+            s = next(iter(app.sessions.values()))
+            if s.visible_points == 0 and "ground truth" in s.method.options:
+                print("note: the SVS cloud is empty (untrained weights?); showing the ground-truth cloud")
+                s.method.value = "ground truth"
+            s.depth_cap.value = 50.0
+            h, w = res[0].frame.image.shape[:2]
+            s.select_pixel(int(w * 0.6), int(h * 0.75))
+            s.set_view("home")
+            page.wait_for_timeout(8000)
+            save_small_png(page.screenshot(timeout=180_000), out / "viser_explorer.png")
             page = browser.new_page(viewport={"width": 1400, "height": 860})
             page.goto(f"http://127.0.0.1:{web_port}/?url=rerun%2Bhttp%3A%2F%2F127.0.0.1%3A{grpc_port}%2Fproxy")
             page.wait_for_timeout(25_000)   # wasm viewer download + compile + data

@@ -14,10 +14,10 @@ from viz_fakes import FakePipeline, peak_disparity, textured_image
 from svs_model.camera import kitti_default_camera
 from svs_model.errors import SVSError
 from svs_viz.clean import upsample_nearest
+from svs_viz.explorer import ExplorerApp, ModelChoice, check_port_free, start_server
 from svs_viz.export import read_cloud
 from svs_viz.frames import GROUND_TRUTH, SVS, Frame, compute_methods
 from svs_viz.panels import LEGEND_HEIGHT
-from svs_viz.explorer import ExplorerApp, ModelChoice, check_port_free, start_server
 
 H, W = 96, 320
 NET_WH, D = (160, 48), 17

@@ -218,6 +218,8 @@ class Session(MapsMixin, Callbacks, UploadFlow):
     # ------------------------------------------------------------ cloud
     def _cloud(self, method: str) -> CloudData:
         if method not in self._clouds:
+            for m in [m for m in self._clouds if m != GROUND_TRUTH]:   # one method's cloud
+                del self._clouds[m]                                    # per tab (+ GT overlay)
             err = self._error_image(method) if self._has_error(method) else None
             self._clouds[method] = cloud_data(self.result, method, self.app.max_points, err)
         return self._clouds[method]
