@@ -116,6 +116,10 @@ def main(out: Annotated[Path, typer.Option()] = Path("docs/images"),
             s.select_pixel(int(w * 0.6), int(h * 0.75))
             s.set_view("home")
             page.wait_for_timeout(8000)
+            close = page.locator(".mantine-Notification-closeButton")   # "software WebGL" toast
+            for i in range(close.count()):
+                close.nth(i).click()
+            page.wait_for_timeout(1000)
             save_small_png(page.screenshot(timeout=180_000), out / "viser_explorer.png")
             page = browser.new_page(viewport={"width": 1400, "height": 860})
             page.goto(f"http://127.0.0.1:{web_port}/?url=rerun%2Bhttp%3A%2F%2F127.0.0.1%3A{grpc_port}%2Fproxy")
