@@ -7,8 +7,10 @@ from dataclasses import asdict, dataclass, field
 from svs_model.errors import SVSError
 
 # The checkpoint every command that runs the model uses when none is given: the one
-# adapted to real photos. SVS-Synth scenes (svs demo, svs reproduce) keep the synth-trained one.
-DEFAULT_CHECKPOINT = "tiny-real-e2e"
+# adapted to real photos, chosen on held-out real pairs (README, "Real photos": the best of
+# the shipped checkpoints on the held-out KITTI-rig pairs, and on the worse of the two sets).
+# SVS-Synth scenes (svs demo, svs reproduce) keep the synth-trained one.
+DEFAULT_CHECKPOINT = "mobile-real-e2e"
 SYNTH_CHECKPOINT = "tiny-e2e"
 
 

@@ -29,7 +29,7 @@ from svs_model.checkpoint import (
     load_checkpoint,
     load_parts_from,
 )
-from svs_model.config import DEFAULT_CHECKPOINT, SVSConfig, get_preset
+from svs_model.config import DEFAULT_CHECKPOINT, SYNTH_CHECKPOINT, SVSConfig, get_preset
 from svs_model.errors import SVSError
 from svs_model.geometry import disparity_to_depth, resize_disparity, resize_rgb
 from svs_model.networks.layers import cast_network
@@ -321,13 +321,22 @@ def require_parts(mode: str, checkpoint: str | None, vsn_from: str | None = None
                    f"weights ({'; '.join(what) or 'no checkpoint given'}): {hint}")
 
 
-def load_pipeline(checkpoint_dir: str | None = None, preset: str | None = "tiny", device: str = "cpu",
+def default_checkpoint(preset: str | None) -> str | None:
+    """The shipped checkpoint a run without one uses: ``DEFAULT_CHECKPOINT`` for no preset or
+    its own; for the ``tiny`` preset the synth-trained ``SYNTH_CHECKPOINT``; else None."""
+    for name in (DEFAULT_CHECKPOINT, SYNTH_CHECKPOINT):
+        if (SHIPPED_DIR / name / "config.json").is_file() and preset in (None, checkpoint_preset(name)):
+            return name
+    return None
+
+
+def load_pipeline(checkpoint_dir: str | None = None, preset: str | None = None, device: str = "cpu",
                   vsn_from: str | None = None, smn_from: str | None = None,
                   precision: str = "fp32", backend: str = "torch",
                   onnx_path: str | None = None) -> SVSPipeline:
     """Build the inference pipeline.
 
-    checkpoint_dir: a checkpoint folder or shipped name; None -> the shipped ``DEFAULT_CHECKPOINT``
+    checkpoint_dir: a checkpoint folder or shipped name; None -> ``default_checkpoint(preset)``
         when it exists (preset tiny), else random weights with a one-line warning.
     preset: the preset the checkpoints must be for (None: take the checkpoint's).
     vsn_from / smn_from: stage checkpoints whose VSN / SMN(+upsample) weights replace those
@@ -355,10 +364,9 @@ def load_pipeline(checkpoint_dir: str | None = None, preset: str | None = "tiny"
         raise SVSError(f"--device {device}: not available on this machine ({first})") from None
     infos: dict = {}
     if checkpoint_dir is None and vsn_from is None and smn_from is None:
-        if (preset in (None, "tiny")) and (SHIPPED_DIR / DEFAULT_CHECKPOINT / "config.json").is_file():
-            checkpoint_dir = DEFAULT_CHECKPOINT
-        else:
-            why = (f"no shipped checkpoint for preset {preset!r}" if preset not in (None, "tiny")
+        checkpoint_dir = default_checkpoint(preset)
+        if checkpoint_dir is None:
+            why = (f"no shipped checkpoint for preset {preset!r}" if preset is not None
                    else f"no shipped {DEFAULT_CHECKPOINT}")
             print(f"warning: no checkpoint given and {why}; using random weights "
                   f"(preset {preset or 'tiny'})", file=sys.stderr)

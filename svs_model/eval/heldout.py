@@ -3,7 +3,7 @@ runs without touching the evaluation frames.
 
 Each pair goes through the inference pipeline as a user's photo would (its own camera, its
 full resolution): D1-all (%) and EPE (px) of mono SVS and of the stereo network given the
-real right view, against the pair's labels: a stereo teacher's dense maps (left-right
+real right view (and of the VSN's expected disparity alone), against the pair's labels: a stereo teacher's dense maps (left-right
 checked) where ``--teacher`` has them, else SGBM proxies (left-right checked, sparse). Labels
 are not ground truth: these numbers rank models, they are not accuracies.
 
@@ -26,7 +26,9 @@ from svs_model.errors import SVSError
 def heldout_scores(roots: list[Path], proxy_cache: Path, split: str = "all", checkpoint: str | None = None,
                    vsn_from: str | None = None, smn_from: str | None = None,
                    teacher: Path | None = None) -> dict:
-    """{"n_pairs", "labels", "mono_d1_pct", "mono_epe_px", "stereo_d1_pct", "stereo_epe_px"}
+    """{"n_pairs", "labels", "mono_d1_pct", "mono_epe_px", "stereo_d1_pct", "stereo_epe_px",
+    "prob_disp_d1_pct", "prob_disp_epe_px"} (mono SVS, stereo on the real right view, the
+    VSN's own expected disparity)
     of a checkpoint (or ``vsn_from``'s VSN with ``smn_from``'s SMN) on the ``split`` frames
     of ``roots``, scored at each pair's own resolution where its label is >= 1 px."""
     from svs_model.eval.metrics import d1_counts, d1_from_counts, sum_counts
@@ -35,7 +37,7 @@ def heldout_scores(roots: list[Path], proxy_cache: Path, split: str = "all", che
 
     pipe = load_pipeline(checkpoint, preset=None, vsn_from=vsn_from, smn_from=smn_from)
     source = open_real_pairs(roots, split, True, proxy_cache, teacher=teacher)
-    counts: dict[str, list] = {"svs": [], "stereo_gt_right": []}
+    counts: dict[str, list] = {"svs": [], "stereo_gt_right": [], "prob_disp": []}
     labels: dict[str, int] = {}
     for i in range(len(source)):
         s = source[i]
@@ -45,9 +47,10 @@ def heldout_scores(roots: list[Path], proxy_cache: Path, split: str = "all", che
             pred = pipe.predict(s.left, right=s.right if mode == "stereo_gt_right" else None,
                                 camera=s.camera, mode=mode)
             counts[mode].append(d1_counts(pred.disparity_px.astype(np.float64), s.disparity_px, valid))
-    mono, stereo = (d1_from_counts(sum_counts(counts[m])) for m in ("svs", "stereo_gt_right"))
+    mono, stereo, vsn = (d1_from_counts(sum_counts(counts[m])) for m in ("svs", "stereo_gt_right", "prob_disp"))
     return {"n_pairs": len(source), "labels": labels, "mono_d1_pct": mono["d1_all"], "mono_epe_px": mono["epe"],
-            "stereo_d1_pct": stereo["d1_all"], "stereo_epe_px": stereo["epe"]}
+            "stereo_d1_pct": stereo["d1_all"], "stereo_epe_px": stereo["epe"],
+            "prob_disp_d1_pct": vsn["d1_all"], "prob_disp_epe_px": vsn["epe"]}
 
 
 def main(argv: list[str] | None = None) -> int:
