@@ -307,7 +307,12 @@ def read_kitti_disparity(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarra
     """
     path = require_file(path, "disparity map")
     check_image_pixels(path)
-    raw = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    try:
+        data = path.read_bytes()
+    except OSError as e:
+        raise SVSError(f"{path}: cannot read disparity PNG ({e.strerror})") from None
+    check_png_bytes(path, data)  # before libpng prints its own line about it
+    raw = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED) if data else None
     if raw is None:
         raise SVSError(f"{path}: cannot decode disparity PNG (unreadable or truncated)")
     if raw.dtype != np.uint16 or raw.ndim != 2:

@@ -608,3 +608,32 @@ def test_svs_log_serve_killed_with_sigkill_leaves_nothing(tmp_path, image):
     assert list(tmp.iterdir()) == [], "the svs-rrd-* folder was left behind"
     assert _pids_with(str(tmp)) == [], "the viewer (or the watchdog) outlived svs"
     assert port_is_free("127.0.0.1", web_port) and port_is_free("127.0.0.1", grpc_port)
+
+
+# ----------------------------------------------------------------------------- safety nets
+
+
+def test_an_unforeseen_oserror_is_one_line(monkeypatch, capsys):
+    import errno
+
+    from svs_model.cli import main as cli
+
+    def failing(**_kw):
+        raise OSError(errno.EIO, "Input/output error", "x.bin")
+
+    monkeypatch.setattr(cli, "app", failing)
+    with pytest.raises(SystemExit) as stop:
+        cli.main()
+    assert stop.value.code == 2
+    assert capsys.readouterr().err == "error: x.bin: Input/output error\n"
+
+
+def test_truncated_kitti_disparity_png_without_a_libpng_line(tmp_path, capfd):
+    from svs_model.io_utils import read_kitti_disparity, write_kitti_disparity
+
+    write_kitti_disparity(tmp_path / "d.png", np.random.default_rng(0).random((100, 200)) * 50)
+    data = (tmp_path / "d.png").read_bytes()
+    (tmp_path / "d.png").write_bytes(data[: len(data) // 2])
+    with pytest.raises(SVSError, match="d.png: truncated PNG"):
+        read_kitti_disparity(tmp_path / "d.png")
+    assert "libpng" not in capfd.readouterr().err
