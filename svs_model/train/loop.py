@@ -278,9 +278,13 @@ def _safetensors_problem(path: Path) -> str | None:
             if len(head) < 8:
                 return f"truncated ({size} bytes)"
             n = int.from_bytes(head, "little")
-            if n > min(size - 8, 100 << 20):
+            if n > 100 << 20:  # a pickle's first bytes read as a length of petabytes
                 return "not a safetensors file (bad header length)"
-            header = json.loads(f.read(n))
+            text = f.read(n)
+            if len(text) < n:
+                return (f"truncated ({size} bytes, inside its header)" if text.startswith(b'{"')
+                        else "not a safetensors file (bad header length)")
+            header = json.loads(text)
     except OSError as e:
         return f"unreadable ({e.strerror or e})"
     except ValueError:
