@@ -1,5 +1,5 @@
 """Code and docs cite what a reader of a clone has: the paper (section, equation) or
-docs/method.md, never a design document outside the repository ("SPEC")."""
+docs/method.md, never a design document outside the repository (its name in capitals)."""
 
 from __future__ import annotations
 
