@@ -15,7 +15,7 @@ from typer.testing import CliRunner
 
 from svs_model.checkpoint import SHIPPED_DIR, load_checkpoint, save_checkpoint
 from svs_model.cli.main import app
-from svs_model.config import DEFAULT_CHECKPOINT, VSNConfig, get_preset
+from svs_model.config import DEFAULT_CHECKPOINT, SYNTH_CHECKPOINT, VSNConfig, get_preset
 from svs_model.errors import SVSError
 from svs_model.io_utils import load_npy, write_image_rgb
 from svs_model.networks import SVSNet
@@ -33,7 +33,7 @@ from svs_model.runtime import backends  # noqa: E402
 from svs_model.runtime.onnx_export import export_onnx, weights_digest  # noqa: E402
 
 SVS = Path(sys.executable).parent / "svs"
-TINY = DEFAULT_CHECKPOINT  # what load_pipeline() without a checkpoint loads
+TINY = SYNTH_CHECKPOINT  # the shipped tiny-preset pipeline
 
 needs_shipped = pytest.mark.skipif(not (SHIPPED_DIR / TINY / "config.json").is_file(),
                                    reason="no shipped tiny-e2e checkpoint")
@@ -52,7 +52,7 @@ def pipes() -> dict:
     """The shipped tiny pipeline in each backend (the two ONNX ones share one export)."""
     if not (SHIPPED_DIR / TINY / "config.json").is_file():
         pytest.skip("no shipped tiny-e2e checkpoint")
-    return {backend: load_pipeline(backend=backend) for backend in ("torch", "onnxruntime", "openvino")}
+    return {backend: load_pipeline(TINY, backend=backend) for backend in ("torch", "onnxruntime", "openvino")}
 
 
 @pytest.fixture(scope="module")
@@ -188,7 +188,7 @@ def test_user_file_is_run_and_must_match_the_checkpoint(exported, frame, pipes):
     with pytest.raises(SVSError, match=r"weights \(sha256\)"):
         load_pipeline("tiny-smn", backend="onnxruntime", onnx_path=str(exported))
     with pytest.raises(SVSError, match="--onnx needs --backend"):
-        load_pipeline(onnx_path=str(exported))
+        load_pipeline(TINY, onnx_path=str(exported))
 
 
 def _with_metadata(src: Path, dst: Path, **changes: str) -> Path:
@@ -216,20 +216,20 @@ def bigger(tmp_path_factory) -> Path:
 def test_mismatched_and_corrupt_files_are_refused(exported, bigger, tmp_path, backend):
     other_preset = _with_metadata(exported, tmp_path / "paper.onnx", preset="paper")
     with pytest.raises(SVSError, match=f"exported with preset paper .* but checkpoint {TINY} has tiny"):
-        load_pipeline(backend=backend, onnx_path=str(other_preset))
+        load_pipeline(TINY, backend=backend, onnx_path=str(other_preset))
     with pytest.raises(SVSError, match="exported with VSN input size 640x192 .* has 320x96"):
-        load_pipeline(backend=backend, onnx_path=str(bigger))
+        load_pipeline(TINY, backend=backend, onnx_path=str(bigger))
     corrupt = tmp_path / "corrupt.onnx"
     corrupt.write_bytes(exported.read_bytes()[: 5000])
     with pytest.raises(SVSError, match="corrupt.onnx: not a valid ONNX model"):
-        load_pipeline(backend=backend, onnx_path=str(corrupt))
+        load_pipeline(TINY, backend=backend, onnx_path=str(corrupt))
     foreign = tmp_path / "foreign.onnx"
     graph = onnx.helper.make_graph([onnx.helper.make_node("Relu", ["x"], ["y"])], "g",
                                    [onnx.helper.make_tensor_value_info("x", onnx.TensorProto.FLOAT, [1])],
                                    [onnx.helper.make_tensor_value_info("y", onnx.TensorProto.FLOAT, [1])])
     onnx.save(onnx.helper.make_model(graph, opset_imports=[onnx.helper.make_opsetid("", 17)]), str(foreign))
     with pytest.raises(SVSError, match="not an SVS export"):
-        load_pipeline(backend=backend, onnx_path=str(foreign))
+        load_pipeline(TINY, backend=backend, onnx_path=str(foreign))
 
 
 @needs_shipped
@@ -238,10 +238,10 @@ def test_cache_is_reused_and_a_damaged_entry_rebuilt(frame, capsys, pipes):
     digest = pipes["onnxruntime"].runner.expected["weights_sha256"][:20]
     (path,) = backends.cache_dir().glob(f"tiny-svs-320x96-{digest}-*.onnx")
     stamp = path.stat().st_mtime_ns
-    load_pipeline(backend="onnxruntime").predict(frame)
+    load_pipeline(TINY, backend="onnxruntime").predict(frame)
     assert path.stat().st_mtime_ns == stamp  # not exported again
     path.write_bytes(b"not a protobuf")
-    pred = load_pipeline(backend="onnxruntime").predict(frame)
+    pred = load_pipeline(TINY, backend="onnxruntime").predict(frame)
     err = capsys.readouterr().err
     assert "re-exporting the cached graph" in err and "exporting the networks (svs) to ONNX once" in err
     assert path.stat().st_size > 100_000 and pred.disparity_px.mean() > 2.0
@@ -268,16 +268,16 @@ def test_a_missing_runtime_is_one_clear_error(monkeypatch):
 
     monkeypatch.setitem(sys.modules, "onnxruntime", None)  # import now raises ImportError
     with pytest.raises(SVSError, match=r"--backend onnxruntime needs the onnxruntime package.*svs\[onnx\]"):
-        load_pipeline(backend="onnxruntime")
+        load_pipeline(TINY, backend="onnxruntime")
     monkeypatch.setitem(sys.modules, "openvino", None)
     with pytest.raises(SVSError, match=r"svs\[openvino\]"):
-        load_pipeline(backend="openvino")
+        load_pipeline(TINY, backend="openvino")
     monkeypatch.setitem(sys.modules, "onnx", None)
     with pytest.raises(SVSError, match=r"ONNX export needs the onnx package.*svs\[onnx\]"):
         export_onnx(SVSNet(get_preset("tiny")), Path("unused.onnx"))
     monkeypatch.setitem(sys.modules, "onnxruntime", onnxruntime)
     with pytest.raises(SVSError, match=r"--backend onnxruntime needs the onnx package"):
-        load_pipeline(backend="onnxruntime")  # the cache is filled by exporting
+        load_pipeline(TINY, backend="onnxruntime")  # the cache is filled by exporting
 
 
 @needs_shipped
@@ -285,16 +285,16 @@ def test_an_unwritable_cache_is_one_clear_error(tmp_path, monkeypatch):
     blocker = tmp_path / "file"
     blocker.write_text("")
     monkeypatch.setenv("SVS_CACHE_DIR", str(blocker))  # a file where the folder should be
-    pipe = load_pipeline(backend="onnxruntime")
+    pipe = load_pipeline(TINY, backend="onnxruntime")
     with pytest.raises(SVSError, match="set SVS_CACHE_DIR to a writable folder"):
         pipe.predict(np.zeros((64, 64, 3), np.uint8))
 
 
 def test_backend_option_errors():
     with pytest.raises(SVSError, match="backend must be one of"):
-        load_pipeline(backend="tensorrt")
+        load_pipeline(TINY, backend="tensorrt")
     with pytest.raises(SVSError, match="bf16 is not available with --backend onnxruntime"):
-        load_pipeline(backend="onnxruntime", precision="bf16")
+        load_pipeline(TINY, backend="onnxruntime", precision="bf16")
     result = CliRunner().invoke(app, ["predict", "x.png", "--out", "o", "--backend", "onnx"])
     assert result.exit_code != 0 and "--backend: unknown value 'onnx'" in str(result.exception)
     result = CliRunner().invoke(app, ["eval", "--backend", "onnxruntime", "--precision", "bf16"])
@@ -405,3 +405,15 @@ def test_cli_errors_are_one_line(cli_setup, tmp_path):
     assert proc.returncode == 2 and len(proc.stderr.strip().splitlines()) == 1, proc.stderr
     assert "weights (sha256)" in proc.stderr and "export it again" in proc.stderr
     assert not (tmp_path / "o").exists() or not list((tmp_path / "o").iterdir())
+
+
+@pytest.mark.skipif(not (SHIPPED_DIR / DEFAULT_CHECKPOINT / "config.json").is_file(), reason="no shipped default")
+def test_the_default_canonical_checkpoint_runs_in_both_runtimes(frame):
+    """The default (a MobileNetV2 VSN in the canonical camera) exports and matches torch."""
+    ref = load_pipeline(DEFAULT_CHECKPOINT)
+    want = ref.predict(frame).disparity_px  # 640x192: the export size, one graph
+    for backend in ("onnxruntime", "openvino"):
+        pipe = load_pipeline(DEFAULT_CHECKPOINT, backend=backend)
+        assert pipe.runner is not None
+        got = pipe.predict(frame).disparity_px
+        assert np.abs(got - want).mean() < 1e-3 * want.mean(), backend

@@ -346,7 +346,7 @@ def test_override_keeps_schedule_in_absolute_steps_and_validates():
 # ----------------------------------------------------------------------------- datasets
 
 
-def fake_sample(mode: str, seed: int, size_wh: tuple[int, int]) -> StereoSample:
+def fake_sample(mode: str, seed: int, size_wh: tuple[int, int], rig: str = "kitti") -> StereoSample:
     """A fronto-parallel textured plane at a per-seed constant disparity (fast SVS-Synth stand-in)."""
     w, h = size_wh
     rng = np.random.default_rng(seed)

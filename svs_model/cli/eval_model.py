@@ -40,7 +40,7 @@ def eval_model(
                                                        "(default ROOT/eigen_test_files.txt).")] = None,
     vsn_from: Annotated[str | None, typer.Option(help="Take the VSN weights from this checkpoint.")] = None,
     smn_from: Annotated[str | None, typer.Option(help="Take the SMN weights from this checkpoint.")] = None,
-    preset: Annotated[str, typer.Option(help="Preset the checkpoints must be for.")] = "tiny",
+    preset: Annotated[str | None, typer.Option(help="Preset the checkpoints must be for (default: the checkpoint's own).")] = None,
     batch_size: Annotated[int, typer.Option(help="Frames per network forward.")] = 4,
     device: DeviceOpt = DEFAULT_DEVICE,
     precision: PrecisionOpt = DEFAULT_PRECISION,

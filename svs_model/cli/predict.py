@@ -29,17 +29,19 @@ MODE_HELP = "svs (synthesise the right view) | stereo_gt_right (match the real -
 
 
 def camera_for(image_wh: tuple[int, int], calib: Path | None, intrinsics: list[float | None]):
-    """(camera, note): from --calib, from --fx/--fy/--cx/--cy/--baseline, else KITTI's."""
-    from svs_model.camera import kitti_default_camera
+    """(camera, note): from --calib, from --fx/--fy/--cx/--cy/--baseline, else KITTI's field
+    of view (``svs_model.canonical.assumed_camera``)."""
+    from svs_model.canonical import assumed_camera
     from svs_model.data.calib import camera_from_options
 
     width, height = image_wh
     camera = camera_from_options(width, height, calib, *intrinsics)
     if camera is not None:
         return camera, None
-    note = (f"no calibration given: depth uses KITTI's camera (fx 721.5 px, baseline 0.533 m) "
-            f"scaled to {width}x{height}")
-    return kitti_default_camera(width, height), note
+    camera = assumed_camera(width, height)
+    note = (f"no calibration given: depth assumes KITTI's field of view (fx {camera.fx:.1f} px at "
+            f"{width}x{height}, square pixels) and baseline 0.533 m")
+    return camera, note
 
 
 # the suffixes write_outputs adds to a stem (the longest one bounds the path length)

@@ -463,7 +463,7 @@ def checkpoint_parts(name_or_folder: str) -> tuple[str, tuple[str, ...]]:
 
 
 def load_method_pipeline(method: str, checkpoint: str | None, vsn_from: str | None = None,
-                         smn_from: str | None = None, preset: str | None = "tiny", device: str = "cpu",
+                         smn_from: str | None = None, preset: str | None = None, device: str = "cpu",
                          precision: str = "fp32", backend: str = "torch"):
     """The SVS pipeline for ``method``, refusing checkpoints that lack the parts it reads
     (e.g. a ``vsn``-stage checkpoint for ``--method svs``) or are of another preset."""

@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import time
 
-from svs_model.camera import kitti_default_camera
+from svs_model.canonical import assumed_camera
 from svs_model.errors import SVSError
 from svs_viz.explorer.callbacks import guarded
 from svs_viz.explorer.state import calibration_camera
@@ -56,7 +56,7 @@ class UploadFlow:
             camera = resolve_camera(spec, width, height)
             validate_camera(camera.fx, camera.baseline_m)
             return camera, False
-        return kitti_default_camera(width, height), True
+        return assumed_camera(width, height), True
 
     def add_upload(self, name: str, content: bytes) -> str:
         """Check, predict and show an uploaded image (in the upload queue's thread); returns
