@@ -194,7 +194,7 @@ PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 PNG_IEND = b"\x00\x00\x00\x00IEND\xaeB`\x82"
 
 
-def check_png_bytes(path: Path, data: bytes) -> None:
+def check_png_bytes(path: Path, data: bytes, what: str = "image") -> None:
     """SVSError for a PNG that libpng would reject with a ``libpng error: ...`` line on
     stderr (printed by libpng itself, before OpenCV returns): truncated (no IEND chunk at
     the end) or with a damaged chunk (a CRC mismatch, found by PIL's verify, which reads
@@ -202,7 +202,7 @@ def check_png_bytes(path: Path, data: bytes) -> None:
     if data[:8] != PNG_SIGNATURE:
         return
     if PNG_IEND not in data[-4096:]:
-        raise SVSError(f"{path}: truncated PNG (no IEND chunk at the end)")
+        raise SVSError(f"{path}: cannot decode {what} (truncated PNG: no IEND chunk at the end)")
     try:
         import io
 
@@ -218,7 +218,8 @@ def check_png_bytes(path: Path, data: bytes) -> None:
             with Image.open(io.BytesIO(data)) as im:
                 im.verify()
         except Exception as e:  # noqa: BLE001 - PIL raises SyntaxError, OSError, ... for a bad chunk
-            raise SVSError(f"{path}: damaged PNG ({str(e).strip() or type(e).__name__})") from None
+            raise SVSError(f"{path}: cannot decode {what} (damaged PNG: "
+                           f"{str(e).strip() or type(e).__name__})") from None
         finally:
             Image.MAX_IMAGE_PIXELS = limit
 
@@ -241,7 +242,7 @@ def check_image_file(path: str | os.PathLike) -> tuple[int, int]:
     except OSError as e:
         raise SVSError(f"{path}: cannot read image ({e.strerror})") from None
     if head == PNG_SIGNATURE and PNG_IEND not in tail:
-        raise SVSError(f"{path}: truncated PNG (no IEND chunk at the end)")
+        raise SVSError(f"{path}: cannot decode image (truncated PNG: no IEND chunk at the end)")
     if head[:2] == b"\xff\xd8" and b"\xff\xd9" not in tail[-1024:]:
         raise SVSError(f"{path}: truncated JPEG (no end-of-image marker)")
     return size
@@ -311,7 +312,7 @@ def read_kitti_disparity(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarra
         data = path.read_bytes()
     except OSError as e:
         raise SVSError(f"{path}: cannot read disparity PNG ({e.strerror})") from None
-    check_png_bytes(path, data)  # before libpng prints its own line about it
+    check_png_bytes(path, data, "disparity PNG")  # before libpng prints its own line about it
     raw = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED) if data else None
     if raw is None:
         raise SVSError(f"{path}: cannot decode disparity PNG (unreadable or truncated)")

@@ -328,11 +328,11 @@ def test_truncated_or_damaged_png_is_refused_without_a_libpng_line(tmp_path, cap
     damaged[len(data) // 2] ^= 0xFF
     (tmp_path / "crc.png").write_bytes(bytes(damaged))
     assert read_image_rgb(tmp_path / "ok.png").shape == (200, 300, 3)
-    with pytest.raises(SVSError, match="cut.png: truncated PNG"):
+    with pytest.raises(SVSError, match=r"cut.png: cannot decode image \(truncated PNG"):
         read_image_rgb(tmp_path / "cut.png")
-    with pytest.raises(SVSError, match="cut.png: truncated PNG"):
+    with pytest.raises(SVSError, match=r"cut.png: cannot decode image \(truncated PNG"):
         check_image_file(tmp_path / "cut.png")
-    with pytest.raises(SVSError, match="crc.png: damaged PNG"):
+    with pytest.raises(SVSError, match=r"crc.png: cannot decode image \(damaged PNG"):
         read_image_rgb(tmp_path / "crc.png")
     assert "libpng" not in capfd.readouterr().err
 
@@ -366,7 +366,7 @@ def test_a_corrupt_pair_is_found_when_the_set_is_opened(tmp_path, monkeypatch):
     (root / "right" / "007.png").write_bytes(data[:300])
     decoded = []
     monkeypatch.setattr(real_pairs, "read_rectified_pair", lambda *a: decoded.append(a))
-    with pytest.raises(SVSError, match="right/007.png: truncated PNG"):
+    with pytest.raises(SVSError, match=r"right/007.png: cannot decode image \(truncated PNG"):
         real_pairs.RealPairsDataset(root, split="train")
     assert decoded == []  # from the headers and file ends: no pair was decoded
     (root / "right" / "007.png").write_bytes(data)
@@ -634,6 +634,6 @@ def test_truncated_kitti_disparity_png_without_a_libpng_line(tmp_path, capfd):
     write_kitti_disparity(tmp_path / "d.png", np.random.default_rng(0).random((100, 200)) * 50)
     data = (tmp_path / "d.png").read_bytes()
     (tmp_path / "d.png").write_bytes(data[: len(data) // 2])
-    with pytest.raises(SVSError, match="d.png: truncated PNG"):
+    with pytest.raises(SVSError, match=r"d.png: cannot decode disparity PNG \(truncated PNG"):
         read_kitti_disparity(tmp_path / "d.png")
     assert "libpng" not in capfd.readouterr().err
