@@ -46,13 +46,14 @@ def test_writes_every_output_and_defaults_to_kitti_intrinsics(setup):
     out = root / "out"
     result = run([str(root / "frame.png"), "--checkpoint", str(ckpt), "--out", str(out)])
     assert result.exit_code == 0, result.output
-    assert "KITTI's camera" in result.output
+    assert "KITTI's field of view" in result.output
     disp = load_npy(out / "frame_disparity.npy")
     assert disp.shape == (H, W) and disp.dtype == np.float32 and (disp > 0).all()
     depth = load_npy(out / "frame_depth.npy")
-    from svs_model.camera import kitti_default_camera
+    from svs_model.canonical import assumed_camera
 
-    cam = kitti_default_camera(W, H)
+    cam = assumed_camera(W, H)  # KITTI's focal per image width, square pixels
+    assert cam.fx == cam.fy == pytest.approx(721.5377 * W / 1242)
     np.testing.assert_allclose(depth, cam.fx * cam.baseline_m / disp, rtol=1e-5)
     prob = load_npy(out / "frame_prob_volume.npy")
     assert prob.shape == (33, 96, 320) and prob.dtype == np.float16

@@ -65,7 +65,7 @@ def test_undecodable_image_is_one_line_error(tmp_path, fake_pipeline):
     bad.write_bytes(b"\x89PNG\r\n\x1a\n not really")
     result = runner.invoke(app, ["export", str(bad), "--out", str(tmp_path / "c.ply")])
     assert isinstance(result.exception, SVSError)
-    assert "broken.png" in str(result.exception) and "truncated" in str(result.exception)
+    assert "broken.png" in str(result.exception) and "decode" in str(result.exception)
 
 
 def test_undecodable_frame_in_folder_is_skipped(tmp_path, folder, fake_pipeline):

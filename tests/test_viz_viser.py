@@ -240,7 +240,7 @@ def test_upload_with_fx_baseline_and_odd_aspect_notes(upload_app):
 
 @pytest.mark.parametrize("content, message", [
     (b"", "empty"),
-    (b"\x89PNG\r\n\x1a\n not a png at all", "truncated PNG"),
+    (b"\x89PNG\r\n\x1a\n not a png at all", "not a readable image"),
     (b"GIF89a" + bytes(100), "not a readable image"),
 ])
 def test_bad_uploads_are_refused_with_a_message(upload_app, content, message):
