@@ -90,3 +90,17 @@ def peak_memory_bytes(fn: Callable[[], object]) -> int:
 
 def mib(nbytes: float) -> float:
     return nbytes / 2**20
+
+
+def interleaved(fns: dict[str, Callable[[], object]], repeats: int) -> dict[str, tuple[float, float]]:
+    """{name: (median ms, min ms)}, the calls taken round-robin after one warm-up round, so a
+    busy machine slows every row alike."""
+    import numpy as np
+
+    samples: dict[str, list[float]] = {k: [] for k in fns}
+    for fn in fns.values():
+        time_call(fn, repeats=1, warmup=1)
+    for _ in range(repeats):
+        for k, fn in fns.items():
+            samples[k].append(time_call(fn, repeats=1, warmup=0).median_ms)
+    return {k: (float(np.median(v)), float(np.min(v))) for k, v in samples.items()}

@@ -22,12 +22,11 @@ import sys
 from collections.abc import Callable
 from pathlib import Path
 
-import numpy as np
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from _timing import time_call  # noqa: E402
+from _timing import interleaved  # noqa: E402
 
 from svs_model.config import get_preset  # noqa: E402
 from svs_model.networks.mobilenet import MobileNetV2Encoder  # noqa: E402
@@ -47,16 +46,6 @@ def gflop(fn: Callable[[], object]) -> float:
         fn()
     return counter.get_total_flops() / 1e9
 
-
-def interleaved(fns: dict[str, Callable[[], object]], repeats: int) -> dict[str, tuple[float, float]]:
-    """{name: (median ms, min ms)}, calls taken round-robin after one warm-up round."""
-    samples: dict[str, list[float]] = {k: [] for k in fns}
-    for fn in fns.values():
-        time_call(fn, repeats=1, warmup=1)
-    for _ in range(repeats):
-        for k, fn in fns.items():
-            samples[k].append(time_call(fn, repeats=1, warmup=0).median_ms)
-    return {k: (float(np.median(v)), float(np.min(v))) for k, v in samples.items()}
 
 
 def forward(net: torch.nn.Module, x: torch.Tensor, bf16: bool) -> Callable[[], object]:

@@ -34,7 +34,7 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from _timing import MEMORY_METHOD, mib, peak_memory_bytes, time_call  # noqa: E402
+from _timing import MEMORY_METHOD, interleaved, mib, peak_memory_bytes  # noqa: E402
 
 from svs_model.camera import KITTI_SIZE_WH  # noqa: E402
 from svs_model.config import get_preset  # noqa: E402
@@ -70,18 +70,6 @@ def gflop(fn: Callable[[], object]) -> float:
 def n_params(module: torch.nn.Module) -> int:
     return sum(p.numel() for p in module.parameters())
 
-
-def interleaved(
-    fns: dict[str, Callable[[], object]], repeats: int
-) -> dict[str, tuple[float, float]]:
-    """{name: (median ms, min ms)} with the calls taken round-robin, one warm-up round."""
-    samples: dict[str, list[float]] = {k: [] for k in fns}
-    for fn in fns.values():
-        time_call(fn, repeats=1, warmup=1)
-    for _ in range(repeats):
-        for k, fn in fns.items():
-            samples[k].append(time_call(fn, repeats=1, warmup=0).median_ms)
-    return {k: (float(np.median(v)), float(np.min(v))) for k, v in samples.items()}
 
 
 def model_rows(preset: str, backends: tuple[str, ...] = (),
