@@ -36,6 +36,7 @@ FRAME_MULTIPLE = 64  # the SMN's total stride: frames grow in whole strides
 # prediction): one KITTI row past the 640x192 window does not cost 64 more rows.
 LOSS_TOLERANCE_PX = 4.0
 MAX_FRAME_FACTOR = 3  # at most 3x the window per side: a bound on memory for odd cameras
+CANONICAL_BASELINE_M = KITTI_BASELINE_M
 
 
 def canonical_camera(width: int, height: int) -> Camera:
@@ -44,7 +45,7 @@ def canonical_camera(width: int, height: int) -> Camera:
     s = width / KITTI_SIZE_WH[0]
     f = KITTI_FX * s
     return Camera(fx=f, fy=f, cx=(KITTI_CX + 0.5) * s - 0.5, cy=(KITTI_CY + 0.5) * s - 0.5,
-                  baseline_m=KITTI_BASELINE_M, width=int(width), height=int(height))
+                  baseline_m=CANONICAL_BASELINE_M, width=int(width), height=int(height))
 
 
 def assumed_camera(width: int, height: int) -> Camera:

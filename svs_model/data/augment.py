@@ -28,7 +28,8 @@ GT_FIELDS = ("disparity_px", "valid", "depth_m", "noc_mask", "obj_map", "dispari
 DISPARITY_FIELDS = ("disparity_px", "disparity_right_px")  # values scale with the width
 
 
-def _nearest(a: np.ndarray, width: int, height: int) -> np.ndarray:
+def resize_nearest(a: np.ndarray, width: int, height: int) -> np.ndarray:
+    """A label map (H, W) of any dtype, bool included, resized nearest (centre-aligned)."""
     dtype = a.dtype
     src = a.astype(np.uint8) if dtype == np.bool_ else a
     out = cv2.resize(src, (width, height), interpolation=cv2.INTER_NEAREST_EXACT)
@@ -51,7 +52,7 @@ def resize_sample(sample: StereoSample, width: int, height: int) -> StereoSample
     for name in GT_FIELDS:
         a = getattr(sample, name)
         if a is not None:
-            a = _nearest(a, width, height)
+            a = resize_nearest(a, width, height)
             setattr(out, name, a * np.float32(sx) if name in DISPARITY_FIELDS else a)
     return out
 

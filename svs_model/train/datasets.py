@@ -36,6 +36,7 @@ from svs_model.data.augment import (
     flip_swap,
     photometric_augment,
     random_crop,
+    resize_nearest,
     resize_sample,
     smn_augment,
     vsn_augment,
@@ -429,13 +430,12 @@ def canonical_tensors(s: StereoSample, size_wh: tuple[int, int]) -> dict:
     """A canonical sample's labels at ``size_wh``: disparity (1, h, w) px of that size for
     the canonical baseline (the pair's own divided by its baseline ratio), valid (1, h, w),
     coverage (1, h, w) bool, baseline_ratio () = pair baseline / canonical baseline."""
-    from svs_model.camera import KITTI_BASELINE_M
+    from svs_model.canonical import CANONICAL_BASELINE_M
 
-    ratio = float(s.camera.baseline_m) / KITTI_BASELINE_M
+    ratio = float(s.camera.baseline_m) / CANONICAL_BASELINE_M
     if s.size_wh != tuple(size_wh):
         s = resize_sample(replace(s, right=None, disparity_right_px=None), *size_wh)
-    cov = cv2_nearest(s.meta["coverage"], size_wh) if s.meta["coverage"].shape[::-1] != tuple(size_wh) \
-        else s.meta["coverage"]
+    cov = resize_nearest(s.meta["coverage"], *size_wh)
     if s.disparity_px is None:
         disp = torch.zeros(1, size_wh[1], size_wh[0])
         valid = torch.zeros(1, size_wh[1], size_wh[0], dtype=torch.bool)
@@ -445,12 +445,6 @@ def canonical_tensors(s: StereoSample, size_wh: tuple[int, int]) -> dict:
     return {"disparity": disp, "valid": valid & torch.from_numpy(cov)[None],
             "coverage": torch.from_numpy(np.ascontiguousarray(cov))[None],
             "baseline_ratio": torch.tensor(ratio, dtype=torch.float32)}
-
-
-def cv2_nearest(mask: np.ndarray, size_wh: tuple[int, int]) -> np.ndarray:
-    import cv2
-
-    return cv2.resize(mask.astype(np.uint8), tuple(size_wh), interpolation=cv2.INTER_NEAREST_EXACT) > 0
 
 
 class VSNTrainSet(Dataset):
@@ -551,7 +545,7 @@ class E2ETrainSet(Dataset):
                                           obj_map=None, disparity_right_px=None), *self.vsn_wh)
             return {"left_smn": image_tensor(s.left), "right_smn": image_tensor(s.right),
                     "left_vsn": image_tensor(small.left), "right_vsn": image_tensor(small.right),
-                    "coverage_vsn": torch.from_numpy(cv2_nearest(s.meta["coverage"], self.vsn_wh))[None],
+                    "coverage_vsn": torch.from_numpy(resize_nearest(s.meta["coverage"], *self.vsn_wh))[None],
                     **labels}
         if rng is None:
             s = resize_sample(s, *self.smn_wh)
