@@ -24,6 +24,7 @@ KITTI_CAMERA_HEIGHT_M = 1.65
 # depth of exactly 0 and a division warning).
 FOCAL_RANGE_PX = (1e-2, 1e7)
 BASELINE_RANGE_M = (1e-6, 1e6)
+FOCAL_BASELINE_RANGE = (1e-2, 1e7)  # px m: the depth in metres at a disparity of 1 px
 OPTION_NAMES = {"fx": "--fx", "fy": "--fy", "cx": "--cx", "cy": "--cy", "baseline_m": "--baseline"}
 
 
@@ -84,7 +85,8 @@ def check_camera(fx: float, baseline_m: float, fy: float | None = None, cx: floa
                  cy: float | None = None, width: int | None = None, height: int | None = None,
                  source: str = "", names: dict[str, str] | None = None) -> None:
     """Refuse camera numbers that would make depth NaN, inf or 0: fx, fy (px) and baseline_m
-    (m) finite, positive and within ``FOCAL_RANGE_PX`` / ``BASELINE_RANGE_M``; cx, cy (px)
+    (m) finite, positive and within ``FOCAL_RANGE_PX`` / ``BASELINE_RANGE_M``, fx x baseline_m
+    within ``FOCAL_BASELINE_RANGE``; cx, cy (px)
     finite; width, height (px) >= 1. The one camera check of the CLI options, the
     calibration files and the explorer (None: not given, not checked).
 
@@ -107,6 +109,12 @@ def check_camera(fx: float, baseline_m: float, fy: float | None = None, cx: floa
             effect = "round to 0" if v < lo else "overflow"
             raise SVSError(f"{where}{name} {v:g} {unit} is not a plausible {what} (expected "
                            f"{lo:g} to {hi:g} {unit}): depth and 3-D points would {effect}")
+    if fx is not None and baseline_m is not None:
+        product, (lo, hi) = float(fx) * float(baseline_m), FOCAL_BASELINE_RANGE
+        if not lo <= product <= hi:
+            raise SVSError(f"{where}{names.get('fx', 'fx')} x {names.get('baseline_m', 'baseline')} = {product:g} "
+                           f"px m is not plausible (expected {lo:g} to {hi:g}): depth at a disparity of 1 px "
+                           f"would be {product:g} m")
     for key, value in (("cx", cx), ("cy", cy)):
         if value is not None and not math.isfinite(float(value)):
             raise SVSError(f"{where}{names.get(key, key)} must be finite, got {value}")

@@ -153,11 +153,11 @@ def test_right_view_of_another_size_is_refused(two_tabs):
 
 
 @pytest.mark.parametrize("fx, baseline, reason", [
-    (1e-300, 1e-300, "fx = 1e-300 px is outside"),
-    (float("inf"), 0.5, "fx must be a finite number"),
-    (700.0, -0.5, "baseline must be positive"),
-    (700.0, float("nan"), "baseline must be a finite number"),
-    (1.0, 1e-4, r"fx x baseline = 0.0001 px m is outside"),
+    (1e-300, 1e-300, "fx 1e-300 px is not a plausible focal length"),
+    (float("inf"), 0.5, "fx must be a finite positive number"),
+    (700.0, -0.5, "baseline must be a finite positive number"),
+    (700.0, float("nan"), "baseline must be a finite positive number"),
+    (1.0, 1e-4, r"fx x baseline = 0.0001 px m is not plausible"),
 ])
 def test_degenerate_cameras_are_refused_with_the_reason(fx, baseline, reason):
     with pytest.raises(SVSError, match=reason):
@@ -168,7 +168,7 @@ def test_degenerate_cameras_are_refused_with_the_reason(fx, baseline, reason):
 def test_typed_degenerate_camera_refuses_the_upload(two_tabs):
     _, a, _ = two_tabs
     a.fx_text.value, a.baseline_text.value = "1e-300", "1e-300"
-    with pytest.raises(SVSError, match="outside"):
+    with pytest.raises(SVSError, match="not a plausible focal length"):
         a.add_upload("x.png", _png(textured_image(120, 400)))
 
 

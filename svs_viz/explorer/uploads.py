@@ -7,7 +7,6 @@ refused in milliseconds). The explorer's own, lower limits (bytes, pixels) come 
 
 from __future__ import annotations
 
-import math
 import queue
 import threading
 from collections.abc import Callable
@@ -15,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
+from svs_model.camera import check_camera
 from svs_model.errors import SVSError
 
 MAX_UPLOAD_BYTES = 40_000_000
@@ -23,32 +23,11 @@ MIN_SIDE_PX = 32
 MAX_CALIB_BYTES = 1_000_000
 MAX_QUEUED = 16          # uploads waiting, server-wide; more are refused, not buffered
 
-# Cameras the model's depth can mean something for (why each bound: see validate_camera).
-FX_RANGE_PX = (1.0, 1e6)
-BASELINE_RANGE_M = (1e-4, 1e3)
-FOCAL_BASELINE_RANGE = (1e-2, 1e7)   # px * m: depth in metres at a disparity of 1 px
-
-
 def validate_camera(fx: float, baseline: float) -> None:
-    """SVSError with the reason when fx (px) or the baseline (m) cannot give a usable
-    depth = fx * baseline / disparity: not finite, not positive, or outside the ranges
-    above (fx = baseline = 1e-300 would give depth 0 everywhere).
-
-    A stand-in for ``svs_model.camera.check_camera``, which is being added elsewhere."""
-    for name, value, (lo, hi), unit in (("fx", fx, FX_RANGE_PX, "px"),
-                                         ("baseline", baseline, BASELINE_RANGE_M, "m")):
-        if not isinstance(value, (int, float)) or not math.isfinite(value):
-            raise SVSError(f"{name} must be a finite number, got {value!r}")
-        if value <= 0:
-            raise SVSError(f"{name} must be positive, got {value:g} {unit}")
-        if not lo <= value <= hi:
-            raise SVSError(f"{name} = {value:g} {unit} is outside {lo:g} .. {hi:g} {unit}; "
-                           "check the units (fx in pixels, baseline in metres)")
-    product = fx * baseline
-    lo, hi = FOCAL_BASELINE_RANGE
-    if not lo <= product <= hi:
-        raise SVSError(f"fx x baseline = {product:g} px m is outside {lo:g} .. {hi:g}: depth at "
-                       f"a disparity of 1 px would be {product:g} m")
+    """SVSError with the reason when fx (px) or the baseline (m) cannot give a usable depth
+    (``svs_model.camera.check_camera``, the CLI's check: fx = baseline = 1e-300 would give
+    depth 0 everywhere)."""
+    check_camera(fx, baseline, names={"baseline_m": "baseline"})
 
 
 def parse_camera_fields(fx_text: str, baseline_text: str) -> tuple[float, float] | None:
