@@ -110,3 +110,15 @@ def test_shared_real_train_folder():
     assert len(ds) == 129
     val = RealPairsDataset(REAL_TRAIN, "val")
     assert all(i.startswith("karlsruhe") for i in val.ids)
+
+
+def test_known_camera_keeps_calibrated_and_kitti_shaped_pairs(tmp_path):
+    _layouts(tmp_path)  # karlsruhe (calib.txt), raw / k15 / k12 / odo: 64x40, no calibration
+    _png(tmp_path / "kitti_like" / "image_2" / "000000_10.png", w=1242, h=375)
+    _png(tmp_path / "kitti_like" / "image_3" / "000000_10.png", w=1242, h=375)
+    every = RealPairsDataset(tmp_path)
+    known = RealPairsDataset(tmp_path, known_camera=True)
+    assert len(every) == 16
+    assert {i.split("/")[0] for i in known.ids} == {"karlsruhe", "kitti_like"} and len(known) == 11
+    with pytest.raises(SVSError, match="calibration file or KITTI's frame shape"):
+        RealPairsDataset(tmp_path / "odo", known_camera=True)

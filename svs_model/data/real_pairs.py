@@ -27,7 +27,7 @@ import re
 from dataclasses import dataclass
 from pathlib import Path
 
-from svs_model.camera import Camera, kitti_default_camera
+from svs_model.camera import KITTI_SIZE_WH, Camera, kitti_default_camera
 from svs_model.data.calib import camera_from_calib
 from svs_model.data.checks import check_index, read_rectified_pair
 from svs_model.data.eigen_split import eigen_test_frames, frame_of
@@ -126,6 +126,24 @@ def _calib_file(folder: Path) -> Path | None:
     return None
 
 
+KITTI_ASPECT_TOLERANCE = 0.05  # KITTI 2012 / 2015 / raw frames: 1224-1242 x 370-376 px
+
+
+def has_known_camera(pair: PairPaths) -> bool:
+    """Whether the pair's camera is known: a calibration file beside it, or KITTI's frame
+    shape (then KITTI's default camera is right within a few per cent). A mono network
+    learns disparity for a focal length and baseline, so pairs of unknown rigs cannot teach
+    it (``known_camera`` stages leave them out)."""
+    folder = pair.left.parent
+    if _calib_file(folder) or (folder.name == "data" and _calib_file(folder.parent)):
+        return True
+    from svs_model.io_utils import image_header_size
+
+    size = image_header_size(pair.left)
+    kitti = KITTI_SIZE_WH[0] / KITTI_SIZE_WH[1]
+    return size is not None and abs(size[0] / size[1] - kitti) <= KITTI_ASPECT_TOLERANCE * kitti
+
+
 class RealPairsDataset:
     """Rectified pairs under one or more roots, as ``StereoSample`` without ground truth.
 
@@ -134,10 +152,11 @@ class RealPairsDataset:
         split: ``"all"``, ``"train"`` or ``"val"``: ``val`` is the last ``val_fraction``
             of every sequence with at least ``min_val_sequence`` frames (frame range, not
             random), ``train`` the rest.
+        known_camera: keep only pairs whose camera is known (``has_known_camera``).
     """
 
     def __init__(self, roots: str | os.PathLike | list, split: str = "all", val_fraction: float = 0.15,
-                 min_val_sequence: int = 8):
+                 min_val_sequence: int = 8, known_camera: bool = False):
         if split not in ("all", "train", "val"):
             raise SVSError(f"real pairs: split must be all, train or val, got {split!r}")
         roots = [roots] if isinstance(roots, (str, os.PathLike)) else list(roots)
@@ -145,7 +164,8 @@ class RealPairsDataset:
         test = eigen_test_frames()
         for root in roots:
             for p in discover_pairs(root):
-                if frame_of(p.left) not in test:  # never a KITTI Eigen test frame (eigen_split)
+                # never a KITTI Eigen test frame (eigen_split); with known_camera, known rigs only
+                if frame_of(p.left) not in test and (not known_camera or has_known_camera(p)):
                     by_seq.setdefault(f"{Path(root).name}/{p.sequence}", []).append(p)
         self.pairs: list[PairPaths] = []
         self.sequences: list[str] = []  # "<root name>/<sequence>" of each pair
@@ -162,6 +182,8 @@ class RealPairsDataset:
                 longest = max(len(frames) for frames in by_seq.values())
                 why = (f": only sequences of at least {min_val_sequence} frames give val frames (their "
                        f"last {val_fraction:.0%}), and the longest here has {longest}")
+            if known_camera:
+                why += " (only pairs with a calibration file or KITTI's frame shape count here)"
             raise SVSError(f"real pairs: the {split!r} split of {', '.join(map(str, roots))} is empty{why}")
         check_pair_files(self.pairs)
         self.ids = [f"{p.sequence}/{p.left.stem}" for p in self.pairs]

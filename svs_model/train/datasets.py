@@ -307,15 +307,16 @@ def sqrt_balanced_indices(groups: Sequence[str]) -> list[int]:
 
 
 def open_real_pairs(root, split: str, labels: bool, cache_dir: Path | None, flip: bool = False,
-                    balance: bool = False, teacher: Path | None = None):
+                    balance: bool = False, teacher: Path | None = None, known_camera: bool = False):
     """Real rectified pairs (train / val frame ranges). With ``labels`` (the SMN and e2e
     stages) each pair gets the teacher's dense labels when ``teacher`` has them
     (``TeacherLabelledSource``), else SGBM proxies; ``flip`` adds each pair's flip-and-swap
     copy (its labels from the teacher's right-view map, or its own proxies); ``balance``
-    resamples the sequences by ``sqrt_balanced_indices``."""
+    resamples the sequences by ``sqrt_balanced_indices``; ``known_camera`` keeps only pairs
+    whose camera is known (``has_known_camera``: the mono stages)."""
     from svs_model.data.real_pairs import RealPairsDataset
 
-    pairs = ds = RealPairsDataset(real_roots(root), split=split)
+    pairs = ds = RealPairsDataset(real_roots(root), split=split, known_camera=known_camera)
     if teacher is not None:
         from svs_model.train.teacher_labels import TeacherLabelledSource
 

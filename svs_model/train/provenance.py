@@ -23,23 +23,23 @@ def file_sha256(path: str | os.PathLike) -> str:
     return h.hexdigest()
 
 
-def _relative_pairs(roots: list[Path], split: str) -> list[str]:
+def _relative_pairs(roots: list[Path], split: str, known_camera: bool = False) -> list[str]:
     """``<root folder name>/<left image path under the root>`` of every pair of ``split``."""
     from svs_model.data.real_pairs import RealPairsDataset
 
     out = []
     for root in roots:
         try:
-            ds = RealPairsDataset([root], split=split)
+            ds = RealPairsDataset([root], split=split, known_camera=known_camera)
         except SVSError:
             continue  # a root too short for a held-out range has no val pairs
         out += [f"{Path(root).name}/{p.left.relative_to(root).as_posix()}" for p in ds.pairs]
     return sorted(out)
 
 
-def pair_set(roots: list[Path], split: str) -> dict:
+def pair_set(roots: list[Path], split: str, known_camera: bool = False) -> dict:
     """{"roots": folder names, "split", "n_pairs", "pairs_sha256"} of real pairs."""
-    pairs = _relative_pairs(roots, split)
+    pairs = _relative_pairs(roots, split, known_camera)
     return {"roots": [Path(r).name for r in roots], "split": split, "n_pairs": len(pairs),
             "pairs_sha256": hashlib.sha256("\n".join(pairs).encode()).hexdigest()}
 
@@ -75,9 +75,11 @@ def weights_record(name_or_path: str | os.PathLike | None) -> dict | None:
 
 
 def real_pairs_provenance(roots: list[Path], val_roots: list[Path] | None, labels: str,
-                          teacher: Path | None) -> dict:
-    """The real-pairs part of a checkpoint's ``training_data``."""
+                          teacher: Path | None, known_camera: bool = False) -> dict:
+    """The real-pairs part of a checkpoint's ``training_data`` (``known_camera``: as the
+    stage filtered its pairs)."""
     val_roots = list(val_roots or [])
-    return {"train": pair_set(roots, "train"), "held_out": pair_set(roots, "val"),
-            "held_out_whole": pair_set(val_roots, "all") if val_roots else None,
+    return {"train": pair_set(roots, "train", known_camera), "held_out": pair_set(roots, "val", known_camera),
+            "held_out_whole": pair_set(val_roots, "all", known_camera) if val_roots else None,
+            "known_camera_only": known_camera,
             "labels": labels, "teacher": teacher_record(teacher, [*roots, *val_roots]) if labels == "teacher" else None}

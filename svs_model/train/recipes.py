@@ -85,6 +85,9 @@ class StageRecipe:
     imagenet_init: vsn stage from scratch: start a MobileNetV2 encoder from ``--imagenet FILE``.
     synth_rig: the SVS-Synth ``mix`` scenes' camera: ``kitti`` or ``varied`` (a rig drawn per
         scene: focal, baseline, height, pitch, principal point).
+    known_camera: ``real-pairs`` stages: train only on pairs whose camera is known (a
+        calibration file, or KITTI's frame shape); a mono network cannot learn from a rig of
+        unknown focal length and baseline.
     """
 
     name: str
@@ -121,6 +124,7 @@ class StageRecipe:
     fov_crop: float = 0.0
     imagenet_init: bool = False
     synth_rig: str = "kitti"
+    known_camera: bool = False
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -320,12 +324,13 @@ RECIPES["mobile"] = Recipe(
                                               warmup_steps=50),
                     grad_clip=10.0, mix=(("synth-driving", 300),), real_repeat=2, flip_swap=True,
                     labels="teacher", vsn_disparity_weight=10.0, fov_crop=0.3, augment=0.5, imagenet_init=True,
-                    synth_rig="varied", ckpt_every=100, log_every=20),
+                    synth_rig="varied", known_camera=True, ckpt_every=100, log_every=20),
         # End to end, the teacher's disparity as the dense supervision of mono disparity.
         StageRecipe(name="mobile-real-e2e", stage="e2e", data="real-pairs", steps=MOBILE_E2E_STEPS, batch_size=2,
                     optimizer=OptimizerRecipe(name="adam", lr=5e-5, milestones=(int(MOBILE_E2E_STEPS * 0.7),)),
                     vsn_from="mobile-real-vsn", smn_from="mobile-real-smn", grad_clip=10.0,
                     mix=(("synth-driving", 300),), real_repeat=2, flip_swap=True, labels="teacher",
-                    fov_crop=0.3, augment=0.5, synth_rig="varied", ckpt_every=100, log_every=20),
+                    fov_crop=0.3, augment=0.5, synth_rig="varied", known_camera=True, ckpt_every=100,
+                    log_every=20),
     ),
 )

@@ -287,12 +287,13 @@ def open_real_sources(run: StageRun, render_wh: tuple[int, int]):
         raise SVSError(f"{r.name} trains on teacher labels: give --teacher DIR (the teacher's disparity maps)")
     teacher = run.teacher if r.labels == "teacher" else None
     proxy_cache = run.proxy_cache or run.out_dir / "proxy-cache"
+    known = r.known_camera
     real_train = open_real_pairs(run.root, "train", labels, proxy_cache, flip=r.flip_swap,
-                                 balance=r.sequence_balance, teacher=teacher)
-    real_val = open_real_pairs(run.root, "val", labels, proxy_cache, teacher=teacher)
+                                 balance=r.sequence_balance, teacher=teacher, known_camera=known)
+    real_val = open_real_pairs(run.root, "val", labels, proxy_cache, teacher=teacher, known_camera=known)
     if run.val_roots:
         real_val = ConcatSource([real_val, open_real_pairs(run.val_roots, "all", labels, proxy_cache,
-                                                           teacher=teacher)])
+                                                           teacher=teacher, known_camera=known)])
     parts, repeats = [real_train], [r.real_repeat]
     for data, num in r.mix:
         if data not in SYNTH_MODES:
@@ -363,7 +364,7 @@ def run_stage(run: StageRun, info: DistInfo | None = None) -> Path:
             "training_data": {"data": r.data, "root": _root_record(run.root, r.data),
                               "num_samples": len(train_source), "val_samples": len(val_source),
                               "real_pairs": (real_pairs_provenance(real_roots(run.root), run.val_roots, r.labels,
-                                                                   run.teacher)
+                                                                   run.teacher, r.known_camera)
                                              if r.data == "real-pairs" else None),
                               "synth_mix": [{"data": d, "scenes": n, "rig": r.synth_rig} for d, n in r.mix],
                               "val_held_out": held_out,
