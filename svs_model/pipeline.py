@@ -243,9 +243,10 @@ class SVSPipeline:
         fw, fh = warp.frame_wh
         s = self.config.smn_scale
         frame = warp_image(image, warp)
+        right_frame = warp_image(right, warp) if mode == "stereo_gt_right" else None
         left_vsn = to_tensor([resize_rgb(frame, fw // s, fh // s)], self.device)
         left_smn = to_tensor([frame], self.device) if mode != "prob_disp" else None
-        right_smn = to_tensor([warp_image(right, warp)], self.device) if mode == "stereo_gt_right" else None
+        right_smn = to_tensor([right_frame], self.device) if right_frame is not None else None
         t1 = time.perf_counter()
         vsn_out, smn_out = self._run_networks(mode, left_vsn, left_smn, right_smn)
         t2 = time.perf_counter()
@@ -262,8 +263,8 @@ class SVSPipeline:
         # right view already sees the image's).
         baseline_net = geo.baseline_m if mode == "stereo_gt_right" else canonical.baseline_m
         disparity_px = unwarp_map(net_disp, net_warp) / net_warp.sx * (geo.baseline_m / baseline_net)
-        if mode == "stereo_gt_right":
-            right_view = resize_rgb(warp_image(right, warp), fw // s, fh // s)
+        if right_frame is not None:
+            right_view = resize_rgb(right_frame, fw // s, fh // s)
         else:
             right_view = to_uint8_rgb(vsn_out["right"])[0]
         depth_m = None if camera is None else disparity_to_depth(disparity_px, camera.fx, camera.baseline_m)
