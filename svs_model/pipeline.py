@@ -272,6 +272,7 @@ class SVSPipeline:
         return Prediction(image=image, right_view=right_view, prob_volume=prob, prob_disparity=prob_disp,
                           disparity_px=disparity_px.astype(np.float32), pyramid=pyramid, camera=camera,
                           depth_m=depth_m, mode=mode, net_size_wh=(fw // s, fh // s), net_warp=warp_vsn,
+                          channel_px=geo.baseline_m / canonical.baseline_m / warp_vsn.sx,
                           timings_ms={"preprocess": (t1 - t0) * 1e3, "networks": (t2 - t1) * 1e3,
                                       "postprocess": (t3 - t2) * 1e3, "total": (t3 - t0) * 1e3})
 

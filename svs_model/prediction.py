@@ -43,6 +43,8 @@ class Prediction:
         net_warp: canonical presets: the ``svs_model.canonical.CanonicalWarp`` from the
             image's pixels to the VSN's frame (``right_view``, ``prob_volume`` and
             ``prob_disparity`` live in that frame); None: the whole image was resized.
+        channel_px: image pixels of disparity per VSN channel (0: the width ratio;
+            ``px_per_channel`` reads it).
     """
 
     image: np.ndarray
@@ -57,6 +59,19 @@ class Prediction:
     net_size_wh: tuple[int, int] = (0, 0)
     timings_ms: dict = field(default_factory=dict)
     net_warp: object | None = None
+    channel_px: float = 0.0
+
+    @property
+    def px_per_channel(self) -> float:
+        """Disparity in the image's pixels (for its own baseline) of one VSN channel step:
+        the canonical frame's scale and baseline ratio, else the width ratio of the resize."""
+        return self.channel_px or self.image.shape[1] / self.prob_volume.shape[2]
+
+    def net_pixel(self, x: float, y: float) -> tuple[int, int]:
+        """The VSN frame's pixel (column, row) under image pixel (x, y), clipped to the frame."""
+        xn, yn = self.net_xy(x, y)
+        h, w = self.prob_volume.shape[1:]
+        return int(np.clip(round(xn), 0, w - 1)), int(np.clip(round(yn), 0, h - 1))
 
     def net_xy(self, x: float, y: float) -> tuple[float, float]:
         """Image pixel (x, y) -> (x, y) in the VSN's frame (the volume's pixels)."""

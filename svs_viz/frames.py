@@ -111,10 +111,10 @@ class FrameResult:
 
     @property
     def max_disparity_px(self) -> float:
-        """Largest disparity the VSN can express, in original-image pixels: (D-1) * W / w_net."""
+        """Largest disparity the VSN can express, in original-image pixels: (D-1) x the
+        disparity of one channel step (W / w_net for a resized image)."""
         pred = self.prediction
-        w_net = pred.net_size_wh[0] or pred.prob_volume.shape[2]
-        return float((pred.num_disparities - 1) * self.frame.image.shape[1] / w_net)
+        return float((pred.num_disparities - 1) * pred.px_per_channel)
 
     @property
     def methods(self) -> list[str]:
@@ -133,7 +133,10 @@ class FrameResult:
     def native_width(self, method: str) -> int | None:
         """Columns of the network output ``method``'s disparity was upsampled (nearest)
         from; None for full-resolution maps (SGBM, GT)."""
-        w_vsn = self.prediction.net_size_wh[0] or self.prediction.prob_volume.shape[2]
+        pred = self.prediction
+        w_vsn = pred.net_size_wh[0] or pred.prob_volume.shape[2]
+        if pred.net_warp is not None:  # canonical frame: the image's width seen at its scale
+            w_vsn = max(1, round(self.frame.image.shape[1] * pred.net_warp.sx))
         if method == PRIMITIVE:
             return w_vsn
         if method in (SVS, STEREO):

@@ -138,3 +138,23 @@ def test_pipeline_maps_a_canonical_prediction_to_each_camera(monkeypatch):
         x, y = q.net_xy(cam.cx, cam.cy)
         assert (x, y) == pytest.approx(((CANON.cx + 0.5) / 2 - 0.5 + q.net_warp.window_xy[0],
                                         (CANON.cy + 0.5) / 2 - 0.5 + q.net_warp.window_xy[1]), abs=0.01)
+
+
+def test_prediction_maps_image_pixels_to_the_volume_and_channels_to_pixels(monkeypatch):
+    """Picking in the viewers reads P(d) at ``net_pixel`` and scales channels by
+    ``px_per_channel``: for a canonical prediction both follow the warp, not the resize."""
+    from svs_model.config import get_preset
+    from svs_model.networks.svsnet import SVSNet
+    from svs_model.pipeline import SVSPipeline
+
+    model = SVSNet(get_preset("mobile")).eval()
+    pipe = SVSPipeline(model=model, config=model.cfg, info={}, device=torch.device("cpu"))
+    cam = CAMERAS[1]  # Karlsruhe: rescaled by 0.576, shifted down, padded
+    pred = pipe.predict(np.zeros((cam.height, cam.width, 3), np.uint8), camera=cam, mode="prob_disp")
+    warp = canonical_warp(cam, CANON, extend=True).scaled(0.5)
+    un, vn = pred.net_pixel(cam.cx, cam.cy)
+    assert (un, vn) == (round(warp.sx * cam.cx + warp.tx), round(warp.sy * cam.cy + warp.ty))
+    # one channel = 1 VSN px of the canonical baseline = 1 / sx image px at the image's baseline
+    assert pred.px_per_channel == pytest.approx(cam.baseline_m / CANON.baseline_m / warp.sx)
+    d = pred.prob_disparity[vn, un] * pred.px_per_channel
+    assert pred.disparity_px[int(cam.cy), int(cam.cx)] == pytest.approx(d, rel=0.05)

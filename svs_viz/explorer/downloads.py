@@ -63,8 +63,7 @@ def make_download(kind: str, folder: Path, slug: str, frame_name: str, result: F
         h, w = res.frame.image.shape[:2]
         np.savez_compressed(
             path, prob_volume=pred.prob_volume.astype(np.float16),
-            disparity_px_of_channel=(np.arange(pred.num_disparities)
-                                     * w / pred.prob_volume.shape[2]).astype(np.float32),
+            disparity_px_of_channel=(np.arange(pred.num_disparities) * pred.px_per_channel).astype(np.float32),
             image_size_wh=np.array((w, h)), fx_px=res.frame.camera.fx,
             baseline_m=res.frame.camera.baseline_m)
     else:

@@ -82,7 +82,7 @@ class MapsMixin:
             ch = int(self.channel.value)
             top = prob_top(pred.prob_volume[min(ch, pred.num_disparities - 1)], self.auto_contrast.value)
             panel = prob_slice_map(pred.prob_volume, ch, self.result.argmax(), top)
-            channel_px = ch * self.image_wh[0] / pred.prob_volume.shape[2]
+            channel_px = ch * pred.px_per_channel
             self._base["prob_slice"] = with_legend(self._fit(panel),
                                                    prob_slice_legend(self.display_wh[0], top, channel_px))
             self._send("prob_slice")

@@ -43,7 +43,6 @@ from svs_viz.panels import (
     entropy_panel,
     error_legend,
     fit_panel,
-    net_pixel,
     with_legend,
 )
 
@@ -303,9 +302,8 @@ class Session(MapsMixin, Callbacks, UploadFlow):
             res, pred = self.result, self.result.prediction
             w, h = self.image_wh
             u, v = int(np.clip(u, 0, w - 1)), int(np.clip(v, 0, h - 1))
-            net_wh = (pred.prob_volume.shape[2], pred.prob_volume.shape[1])
-            un, vn = net_pixel(u, v, (w, h), net_wh)
-            px_per_channel = w / net_wh[0]
+            un, vn = pred.net_pixel(u, v)  # the canonical frame or the resized image
+            px_per_channel = pred.px_per_channel
             expectation = float(pred.prob_disparity[vn, un]) * px_per_channel
             method = self.method.value
             final_px = float(res.disparities[method][v, u])
