@@ -92,3 +92,27 @@ def test_mobile_stages_train_on_teacher_labels_and_record_what_they_saw(tmp_path
     pipe = load_pipeline(None, vsn_from=str(ckpts["mobile-real-vsn"]), smn_from=str(ckpts["mobile-real-smn"]))
     pred = pipe.predict(np.zeros((150, 500, 3), np.uint8))
     assert pred.disparity_px.shape == (150, 500) and pipe.config.canonical
+
+
+TFLITE = Path(__file__).resolve().parents[1] / ".." / "shared" / "weights" / "mobilenet_v2_imagenet" / \
+    "tf2_mobilenet_v2_1.0_224_ptq.tflite"
+
+
+@pytest.mark.skipif(not TFLITE.is_file(), reason="the MobileNetV2 TFLite file is not in ../shared")
+def test_the_mobile_recipe_chains_its_three_stages(tmp_path):
+    """`svs train recipe --preset mobile`: the SMN from the shipped tiny-smn-match, the VSN
+    from ImageNet, e2e from both; one step each on a folder made here."""
+    from svs_model.checkpoint import read_checkpoint_info
+    from svs_model.train.stages import run_recipe
+
+    teacher = tmp_path / "teacher"
+    root = _drive(tmp_path / "pairs" / "drive", 8, teacher)
+    out = run_recipe("mobile", tmp_path / "out", steps=1, batch_size=1, num_scenes=1, progress=False,
+                     real_roots=[root], teacher=teacher, imagenet=TFLITE, num_workers=0, device="cpu")
+    assert [p.name for p in out] == ["mobile-real-smn", "mobile-real-vsn", "mobile-real-e2e"]
+    e2e = read_checkpoint_info(out[-1])
+    assert e2e["stage"] == "e2e" and e2e["preset"] == "mobile"
+    cfg = json.loads((out[1] / "config.json").read_text())
+    assert cfg["initial_weights"]["vsn"]["imagenet"]["file"] == TFLITE.name
+    smn = json.loads((out[0] / "config.json").read_text())
+    assert smn["initial_weights"]["smn"]["checkpoint"] == "tiny-smn-match"
