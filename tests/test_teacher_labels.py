@@ -113,7 +113,10 @@ def test_teacher_errors(tmp_path):
 def test_every_shared_pair_has_teacher_labels():
     roots = [SHARED / "real-train", SHARED / "real-val"]
     ds = RealPairsDataset(roots)
+    from svs_model.train.provenance import teacher_record
+
     src = TeacherLabelledSource(ds, SHARED / "teacher" / "hitnet_eth3d")
-    assert src.coverage() == len(ds)
+    record = teacher_record(SHARED / "teacher" / "hitnet_eth3d", roots)
+    assert record["pairs_labelled"] == record["pairs_total"] == len(ds)
     s = src[ds.ids.index("karlsruhe_2010_03_09_drive_0023/images/I1_000050")]  # a Karlsruhe frame: dense and mostly consistent
     assert s.valid.mean() > 0.7 and s.disparity_right_px is not None

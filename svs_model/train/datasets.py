@@ -465,10 +465,11 @@ class VSNTrainSet(Dataset):
         s, rng = stereo_sample(self.source, key, "VSN training")
         if self.canonical is not None:
             s = canonical_view(s, rng, self.canonical, self.fov_crop, self.photometric)
-            labels = canonical_tensors(s, self.vsn_wh)
-            small = resize_sample(replace(s, disparity_px=None, valid=None, depth_m=None, noc_mask=None,
-                                          obj_map=None, disparity_right_px=None), *self.vsn_wh)
-            return {"left": image_tensor(small.left), "right": image_tensor(small.right), **labels}
+            # one resize to the VSN size for both the views and the labels
+            small = resize_sample(replace(s, depth_m=None, noc_mask=None, obj_map=None, disparity_right_px=None),
+                                  *self.vsn_wh)
+            return {"left": image_tensor(small.left), "right": image_tensor(small.right),
+                    **canonical_tensors(small, self.vsn_wh)}
         if rng is None:
             s = resize_sample(s, *self.vsn_wh)
         else:

@@ -101,13 +101,6 @@ class TeacherLabelledSource:
     def __len__(self) -> int:
         return len(self.source)
 
-    def coverage(self) -> int:
-        """How many pairs have a teacher file (reads paths only, no images)."""
-        pairs = getattr(self.source, "pairs", None)
-        if pairs is None:
-            raise SVSError("teacher labels: the source does not list its pairs")
-        return sum(teacher_files(p.left, self.root) is not None for p in pairs)
-
     def __getitem__(self, index: int) -> StereoSample:
         s = self.source[index]
         left_path = s.meta.get("left_path")
