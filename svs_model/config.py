@@ -63,6 +63,13 @@ class SMNConfig:
         authors' prototxt; False upsamples the clamped (non-negative) one.
     The defaults of these three are what checkpoints saved before they existed were
     trained with; the ``paper`` preset takes the authors' choices.
+    features: the tower before the correlation, ``"dispnet"`` (conv1 7x7 / conv2 5x5, the
+        paper's) or ``"mobilenet_v2"`` (MobileNetV2's stem and first three blocks, 16
+        channels at 1/2 and 24 at 1/4, ImageNet-initialisable, then a 3x3 conv to
+        ``encoder_channels[1]``; ``encoder_channels[0]`` is then 16).
+    match_hint: the correlation volume's own soft-argmin (its expected displacement, in
+        input pixels) joins conv3's input and the 1/4 decoder level, and can be supervised
+        on its own (``StageRecipe.matching_weight``): an explicit matching signal.
     """
 
     encoder_channels: tuple[int, ...] = (64, 128, 256, 512, 512, 1024)
@@ -74,6 +81,8 @@ class SMNConfig:
     corr_activation: bool = True
     iconv_activation: bool = True
     upsample_raw: bool = False
+    features: str = "dispnet"
+    match_hint: bool = False
 
 
 @dataclass(frozen=True)
@@ -143,6 +152,18 @@ PRESETS: dict[str, SVSConfig] = {
         vsn=VSNConfig(width=320, height=96, num_disparities=33, branch_channels=32, top="conv", fc_channels=0,
                       encoder="mobilenet_v2"),
         smn=_TINY_SMN,
+        canonical=True,
+    ),
+    # Real photos, take 3: mobile's VSN; a stereo network that matches: ImageNet MobileNetV2
+    # features before the 1D correlation (0..24 at 1/4, 96 px of 640), the correlation's
+    # soft-argmin as an explicit hint, wider levels (docs/method.md, "Deviations").
+    "mobile2": SVSConfig(
+        preset="mobile2",
+        vsn=VSNConfig(width=320, height=96, num_disparities=33, branch_channels=32, top="conv", fc_channels=0,
+                      encoder="mobilenet_v2"),
+        smn=SMNConfig(encoder_channels=(16, 32, 48, 64, 96, 128), redir_channels=16,
+                      decoder_channels=(96, 64, 48, 32, 16, 8), max_displacement=24, symmetric=False,
+                      features="mobilenet_v2", match_hint=True),
         canonical=True,
     ),
     # The width probe of the real-photo work: tiny's VSN, an SMN twice as wide (4x the

@@ -115,7 +115,7 @@ class SVSPipeline:
         if self.onnx_path is not None:
             raise SVSError("--onnx needs --backend onnxruntime or openvino")
         dtype = PRECISIONS[self.precision]
-        if self.model.smn.conv1[0].weight.dtype != dtype:  # the dtype the SMN runs in
+        if self.model.smn.input_dtype != dtype:  # the dtype the SMN runs in
             self.model = cast_network(copy.deepcopy(self.model), dtype)
 
     def predict(self, image_rgb_uint8: np.ndarray, right: np.ndarray | None = None,

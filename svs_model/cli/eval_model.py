@@ -36,6 +36,8 @@ def eval_model(
                                                     "default 40).")] = None,
     size: Annotated[str, typer.Option(help="Synth scene size WxH.")] = "1242x375",
     seed: Annotated[int, typer.Option(help="First synth test seed (>= 10000000).")] = 10_000_000,
+    frames: Annotated[str | None, typer.Option(help="kitti2015: only the frames numbered FIRST-LAST "
+                                                     "(e.g. 107-149, the real-photo validation range).")] = None,
     split: Annotated[Path | None, typer.Option(help="kitti-eigen: the test list "
                                                        "(default ROOT/eigen_test_files.txt).")] = None,
     vsn_from: Annotated[str | None, typer.Option(help="Take the VSN weights from this checkpoint.")] = None,
@@ -70,7 +72,8 @@ def eval_model(
         raise SVSError(f"--batch-size: need at least 1, got {batch_size}")
     if json_out is not None:
         options.check_writable_file(json_out, "--json")
-    data = ev.open_dataset(dataset, root, num=num, seed=seed, size_wh=size_wh, split=split, gt_depth=gt_depth)
+    data = ev.open_dataset(dataset, root, num=num, seed=seed, size_wh=size_wh, split=split, gt_depth=gt_depth,
+                           frames=None if frames is None else ev.parse_frame_range(frames))
 
     pipeline, ckpt_info = None, None
     if method in ev.NETWORK_METHODS:

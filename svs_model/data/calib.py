@@ -278,16 +278,23 @@ def _camera_from_file(p: Path, width: int | None, height: int | None) -> Camera:
         return _two_view_camera_from_kv(kv, p, width, height)
     if "P_rect_02" in kv or "P2" in kv:
         return _kitti_camera_from_kv(p, width, height)
+    if "P0" in kv and "P1" in kv:  # KITTI odometry's grey pair alone (image_0 / image_1)
+        return _two_view_camera_from_kv(kv, p, width, height, keys=("P0", "P1"))
     raise SVSError(f"{p}: unknown calibration format (expected P_rect_02, P2, cam0 or a camera.json)")
 
 
-def _two_view_camera_from_kv(kv: dict[str, str], path: Path, width: int | None, height: int | None) -> Camera:
-    """A rectified two-camera calib.txt (Karlsruhe sequences: ``P1`` left, ``P2`` right).
-    Its images are the rectified ROI crops, so ``P1_roi`` / ``P2_roi`` win when present;
-    baseline = -P2[0, 3] / fx. The matrices refer to the image itself (no rescale)."""
+def _two_view_camera_from_kv(kv: dict[str, str], path: Path, width: int | None, height: int | None,
+                             keys: tuple[str, str] | None = None) -> Camera:
+    """A rectified two-camera calib.txt (Karlsruhe sequences: ``P1`` left, ``P2`` right;
+    KITTI odometry's grey cameras alone: ``P0`` left, ``P1`` right, ``keys``). Karlsruhe's
+    images are the rectified ROI crops, so ``P1_roi`` / ``P2_roi`` win when present;
+    baseline = -P_right[0, 3] / fx. The matrices refer to the image itself (no rescale)."""
     if width is None or height is None:
         raise SVSError(f"{path}: this calibration needs the image size")
-    left_key, right_key = ("P1_roi", "P2_roi") if "P1_roi" in kv and "P2_roi" in kv else ("P1", "P2")
+    if keys is not None:
+        left_key, right_key = keys
+    else:
+        left_key, right_key = ("P1_roi", "P2_roi") if "P1_roi" in kv and "P2_roi" in kv else ("P1", "P2")
     p1, p2 = _matrix(kv, left_key, (3, 4), path), _matrix(kv, right_key, (3, 4), path)
     fx = float(p1[0, 0])
     baseline = -float(p2[0, 3]) / fx if fx else 0.0

@@ -159,7 +159,7 @@ class KittiStereoDataset:
             check_size(f.disp_noc, noc_valid, w, h)
             sample.noc_mask = noc_valid
         if f.obj_map is not None:
-            sample.obj_map = _read_obj_map(f.obj_map, w, h)
+            sample.obj_map = read_obj_map(f.obj_map, w, h)
         if f.velodyne is not None and f.calib is not None and "Tr_velo_to_cam" in read_key_values(f.calib):
             calib = read_kitti_object_calib(f.calib)
             points = read_velodyne(f.velodyne)
@@ -174,7 +174,7 @@ class KittiStereoDataset:
 
 
 
-def _read_obj_map(path: Path, width: int, height: int) -> np.ndarray:
+def read_obj_map(path: Path, width: int, height: int) -> np.ndarray:
     import cv2
 
     raw = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)

@@ -16,8 +16,13 @@ Grey images are replicated to three channels (``read_image_rgb``). The camera co
 parent (Karlsruhe ``P1_roi``/``P2_roi`` or ``P1``/``P2``, KITTI ``P_rect_02``/``P2``), else
 KITTI's default camera scaled to the image (``meta["camera_source"]`` says which).
 
-The held-out split is by frame range inside each sequence (its last frames), never at
-random: neighbouring frames of one drive are near-duplicates.
+Ground truth, where a KITTI 2015 training folder has it: a left image ``image_2/NAME`` with
+``disp_occ_0/NAME`` beside its folder carries that sparse disparity (and ``obj_map/NAME``,
+the foreground mask of D1-fg) as ``disparity_px`` / ``valid`` (``meta["gt"] = "kitti"``).
+
+The held-out split is by frame range inside each sequence (its last frames, or an explicit
+``hold_out`` range such as ``kitti2015_train:000107-000149``), never at random: neighbouring
+frames of one drive are near-duplicates.
 """
 
 from __future__ import annotations
@@ -26,6 +31,8 @@ import os
 import re
 from dataclasses import dataclass
 from pathlib import Path
+
+import numpy as np
 
 from svs_model.camera import KITTI_SIZE_WH, Camera, kitti_default_camera
 from svs_model.data.calib import camera_from_calib
@@ -144,6 +151,51 @@ def has_known_camera(pair: PairPaths) -> bool:
     return size is not None and abs(size[0] / size[1] - kitti) <= KITTI_ASPECT_TOLERANCE * kitti
 
 
+GT_FOLDERS = {"image_2": ("disp_occ_0", "obj_map")}  # left folder -> (disparity, foreground mask)
+
+
+def gt_files(left: Path) -> tuple[Path, Path | None] | None:
+    """(disparity PNG, foreground-mask PNG or None) of a left image that has ground truth."""
+    folders = GT_FOLDERS.get(left.parent.name)
+    if folders is None:
+        return None
+    disp = left.parent.parent / folders[0] / left.name
+    if not disp.is_file():
+        return None
+    obj = left.parent.parent / folders[1] / left.name
+    return disp, (obj if obj.is_file() else None)
+
+
+@dataclass(frozen=True)
+class FrameRange:
+    """Frames ``first``..``last`` (by the number in the file name, inclusive) of every
+    sequence whose folder path ends with ``sequence``: ``kitti2015_train:000107-000149``."""
+
+    sequence: str
+    first: int
+    last: int
+
+    @classmethod
+    def parse(cls, spec: str) -> FrameRange:
+        m = re.fullmatch(r"\s*([^:]+):(\d+)-(\d+)\s*", spec)
+        if not m or int(m.group(2)) > int(m.group(3)):
+            raise SVSError(f"hold-out range {spec!r} must read SEQUENCE:FIRST-LAST with FIRST <= LAST "
+                           "(e.g. kitti2015_train:000107-000149)")
+        return cls(m.group(1).strip("/"), int(m.group(2)), int(m.group(3)))
+
+    def applies_to(self, sequence: str) -> bool:
+        parts, want = sequence.split("/"), self.sequence.split("/")
+        return parts[-len(want):] == want or sequence.startswith(self.sequence + "/") or \
+            ("/".join(parts[1:]) + "/").startswith(self.sequence + "/")
+
+    def holds(self, left: Path) -> bool:
+        m = re.search(r"(\d+)", left.stem)
+        return m is not None and self.first <= int(m.group(1)) <= self.last
+
+    def __str__(self) -> str:
+        return f"{self.sequence}:{self.first:06d}-{self.last:06d}"
+
+
 class RealPairsDataset:
     """Rectified pairs under one or more roots, as ``StereoSample`` without ground truth.
 
@@ -153,10 +205,14 @@ class RealPairsDataset:
             of every sequence with at least ``min_val_sequence`` frames (frame range, not
             random), ``train`` the rest.
         known_camera: keep only pairs whose camera is known (``has_known_camera``).
+        hold_out: frame ranges held out instead of the last ``val_fraction`` in the
+            sequences they apply to (``FrameRange``, or its ``SEQ:FIRST-LAST`` text);
+            with ``strict_hold_out`` a range that names no sequence here is an error.
     """
 
     def __init__(self, roots: str | os.PathLike | list, split: str = "all", val_fraction: float = 0.15,
-                 min_val_sequence: int = 8, known_camera: bool = False):
+                 min_val_sequence: int = 8, known_camera: bool = False,
+                 hold_out: tuple[FrameRange | str, ...] = (), strict_hold_out: bool = True):
         if split not in ("all", "train", "val"):
             raise SVSError(f"real pairs: split must be all, train or val, got {split!r}")
         roots = [roots] if isinstance(roots, (str, os.PathLike)) else list(roots)
@@ -169,13 +225,25 @@ class RealPairsDataset:
                     by_seq.setdefault(f"{Path(root).name}/{p.sequence}", []).append(p)
         self.pairs: list[PairPaths] = []
         self.sequences: list[str] = []  # "<root name>/<sequence>" of each pair
+        ranges = [r if isinstance(r, FrameRange) else FrameRange.parse(r) for r in hold_out]
+        used = set()
         for seq in sorted(by_seq):
             frames = by_seq[seq]
-            n_val = int(round(len(frames) * val_fraction)) if len(frames) >= min_val_sequence else 0
-            cut = len(frames) - n_val
-            chosen = {"all": frames, "train": frames[:cut], "val": frames[cut:]}[split]
+            mine = [r for r in ranges if r.applies_to(seq)]
+            if mine:
+                used.update(mine)
+                val = [p for p in frames if any(r.holds(p.left) for r in mine)]
+                train = [p for p in frames if p not in val]
+            else:
+                n_val = int(round(len(frames) * val_fraction)) if len(frames) >= min_val_sequence else 0
+                train, val = frames[:len(frames) - n_val], frames[len(frames) - n_val:]
+            chosen = {"all": frames, "train": train, "val": val}[split]
             self.pairs += chosen
             self.sequences += [seq] * len(chosen)
+        unused = [str(r) for r in ranges if r not in used]
+        if unused and strict_hold_out:
+            raise SVSError(f"hold-out range {', '.join(unused)} names no sequence under "
+                           f"{', '.join(map(str, roots))}")
         if not self.pairs:
             why = ""
             if split == "val":
@@ -210,6 +278,19 @@ class RealPairsDataset:
         left, right = read_rectified_pair(p.left, p.right)
         h, w = left.shape[:2]
         camera, camera_source = self.camera(index, w, h)
-        return StereoSample(left=left, right=right, camera=camera, source_id=self.ids[index],
-                            meta={"dataset": "real-pairs", "left_path": str(p.left),
-                                  "right_path": str(p.right), "camera_source": camera_source})
+        sample = StereoSample(left=left, right=right, camera=camera, source_id=self.ids[index],
+                              meta={"dataset": "real-pairs", "left_path": str(p.left),
+                                    "right_path": str(p.right), "camera_source": camera_source})
+        gt = gt_files(p.left)
+        if gt is not None:
+            from svs_model.data.kitti_stereo import read_obj_map
+            from svs_model.io_utils import read_kitti_disparity
+
+            disp, valid = read_kitti_disparity(gt[0])
+            if disp.shape != (h, w):
+                raise SVSError(f"{gt[0]}: ground truth is {disp.shape[1]}x{disp.shape[0]}, the image {w}x{h}")
+            sample.disparity_px, sample.valid = np.where(valid, disp, 0).astype(np.float32), valid
+            if gt[1] is not None:
+                sample.obj_map = read_obj_map(gt[1], w, h)
+            sample.meta.update(gt="kitti", gt_file=str(gt[0]))
+        return sample

@@ -85,6 +85,21 @@ class Subset:
         return self.dataset[i]
 
 
+class IndexedSubset:
+    """The items of a dataset at ``indices``, in that order (``--frames``)."""
+
+    def __init__(self, dataset, indices: Sequence[int]) -> None:
+        self.dataset, self.indices = dataset, list(indices)
+        ids = list(getattr(dataset, "ids", range(len(dataset))))
+        self.ids = [ids[i] for i in self.indices]
+
+    def __len__(self) -> int:
+        return len(self.indices)
+
+    def __getitem__(self, i: int) -> StereoSample:
+        return self.dataset[self.indices[i]]
+
+
 def detect_synth_layout(root: Path) -> str:
     """Which ``svs synth`` layout a folder holds: ``kitti-raw``, ``kitti2015`` or ``sceneflow``."""
     if (root / "eigen_test_files.txt").is_file():
@@ -109,10 +124,27 @@ def find_split_file(root: Path, split: Path | None) -> Path:
     raise SVSError(f"{root}: eigen_test_files.txt not found (give the Eigen list with --split)")
 
 
+def parse_frame_range(spec: str) -> tuple[int, int]:
+    """``FIRST-LAST`` (frame numbers, inclusive) -> (first, last)."""
+    import re
+
+    m = re.fullmatch(r"\s*(\d+)-(\d+)\s*", spec)
+    if not m or int(m.group(1)) > int(m.group(2)):
+        raise SVSError(f"--frames: expected FIRST-LAST frame numbers with FIRST <= LAST (e.g. 107-149), got {spec!r}")
+    return int(m.group(1)), int(m.group(2))
+
+
+def frames_in_range(dataset, first: int, last: int) -> list[int]:
+    """Indices of the KITTI stereo frames whose number (``000107`` of ``000107_10``) is in range."""
+    return [i for i, f in enumerate(dataset.frames) if first <= int(f.frame.split("_")[0]) <= last]
+
+
 def open_dataset(name: str, root: Path | None, num: int | None = None, seed: int = TEST_SEED_BASE,
                  size_wh: tuple[int, int] = DEFAULT_SIZE_WH, split: Path | None = None,
-                 gt_depth: str = "velo-x"):
-    """The evaluation set ``name`` as a sequence of ``StereoSample`` (first ``num`` items).
+                 gt_depth: str = "velo-x", frames: tuple[int, int] | None = None):
+    """The evaluation set ``name`` as a sequence of ``StereoSample`` (first ``num`` items;
+    ``frames``: KITTI stereo only, the frames numbered first..last, such as the KITTI 2015
+    validation range of the real-photo training, README "Real photos").
 
     ``synth`` without a root renders ``num`` (default 40) fresh test scenes; with a root it
     reads any layout ``svs synth`` writes. The other names read their real-data layouts.
@@ -141,6 +173,13 @@ def open_dataset(name: str, root: Path | None, num: int | None = None, seed: int
         from svs_model.data.kitti_stereo import KittiStereoDataset
 
         dataset = KittiStereoDataset(root, gt_depth=gt_depth)
+        if frames is not None:
+            keep = frames_in_range(dataset, *frames)
+            if not keep:
+                raise SVSError(f"{root}: no KITTI frames numbered {frames[0]}-{frames[1]} (--frames)")
+            dataset = IndexedSubset(dataset, keep)
+    elif frames is not None:
+        raise SVSError(f"--frames applies to --dataset kitti2015 only, not {name}")
     elif kind == "sceneflow":
         from svs_model.data.sceneflow import SceneFlowDataset
 

@@ -106,9 +106,11 @@ class MobileNetV2Encoder(nn.Module):
     (other sizes give ceil-divided maps, as in TensorFlow). Convolutions carry biases
     (BatchNorm is folded in the ImageNet weights); ReLU6 as in MobileNetV2.
     Weights: ``svs_model.networks.tflite_weights.load_imagenet_encoder``.
+    num_blocks: keep only the first blocks (3: the stride-2 and stride-4 taps, the stereo
+    network's feature tower); forward then returns the taps those blocks reach.
     """
 
-    def __init__(self) -> None:
+    def __init__(self, num_blocks: int = 17) -> None:
         super().__init__()
         self.stem = SameConv2d(3, STEM_CHANNELS, 3, stride=2)
         blocks: list[InvertedResidual] = []
@@ -118,7 +120,7 @@ class MobileNetV2Encoder(nn.Module):
                 blocks.append(InvertedResidual(in_ch, out_ch, first_stride if i == 0 else 1,
                                                expansion))
                 in_ch = out_ch
-        self.blocks = nn.ModuleList(blocks)
+        self.blocks = nn.ModuleList(blocks[:num_blocks])
 
     def forward(self, x: torch.Tensor) -> list[torch.Tensor]:
         x = F.relu6(self.stem(x))

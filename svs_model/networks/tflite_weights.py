@@ -333,6 +333,7 @@ def load_imagenet_encoder(encoder: MobileNetV2Encoder, path: str | os.PathLike) 
     """Copy the ImageNet weights of the TFLite file at ``path`` into ``encoder`` (its
     parameters keep their device and dtype). Raises SVSError as ``read_mobilenet_v2_tflite``."""
     prefix = "encoder."
+    wanted = encoder.state_dict().keys()  # a truncated encoder (num_blocks) takes its prefix
     state = {k[len(prefix):]: v for k, v in read_mobilenet_v2_tflite(path).items()
-             if k.startswith(prefix)}
+             if k.startswith(prefix) and k[len(prefix):] in wanted}
     encoder.load_state_dict(state, strict=True)

@@ -269,6 +269,40 @@ class ConcatSource:
         raise IndexError(index)
 
 
+def sample_nbytes(s: StereoSample) -> int:
+    """Bytes held by a sample's arrays."""
+    return sum(a.nbytes for a in vars(s).values() if isinstance(a, np.ndarray))
+
+
+class MemoryCachedSource:
+    """A source whose samples are kept in memory after their first read, up to
+    ``budget_bytes`` (then the rest are read from disk each time). Decoding two PNGs and
+    the labels' (a teacher's two maps, their left-right check, ground truth) costs ~0.1-0.2 s
+    a pair on one core, more than a training step's compute; a few hundred real pairs fit
+    in a few GB. Samples handed out are shared: consumers must not write into their arrays
+    (the augmentations make new ones)."""
+
+    def __init__(self, source, budget_bytes: int):
+        self.source, self.budget_bytes = source, int(budget_bytes)
+        self.ids = list(source.ids)
+        self._cache: dict[int, StereoSample] = {}
+        self.cached_bytes = 0
+
+    def __len__(self) -> int:
+        return len(self.source)
+
+    def __getitem__(self, index: int) -> StereoSample:
+        hit = self._cache.get(index)
+        if hit is not None:
+            return hit
+        s = self.source[index]
+        size = sample_nbytes(s)
+        if self.cached_bytes + size <= self.budget_bytes:
+            self._cache[index] = s
+            self.cached_bytes += size
+        return s
+
+
 def real_roots(root) -> list[Path]:
     """``--root`` of ``--data real-pairs``: one folder or several."""
     roots = [root] if isinstance(root, (str, os.PathLike)) else list(root or [])
@@ -307,20 +341,27 @@ def sqrt_balanced_indices(groups: Sequence[str]) -> list[int]:
 
 
 def open_real_pairs(root, split: str, labels: bool, cache_dir: Path | None, flip: bool = False,
-                    balance: bool = False, teacher: Path | None = None, known_camera: bool = False):
+                    balance: bool = False, teacher: Path | None = None, known_camera: bool = False,
+                    hold_out: tuple[str, ...] = (), memory_cache_gb: float = 0.0):
     """Real rectified pairs (train / val frame ranges). With ``labels`` (the SMN and e2e
     stages) each pair gets the teacher's dense labels when ``teacher`` has them
     (``TeacherLabelledSource``), else SGBM proxies; ``flip`` adds each pair's flip-and-swap
     copy (its labels from the teacher's right-view map, or its own proxies); ``balance``
     resamples the sequences by ``sqrt_balanced_indices``; ``known_camera`` keeps only pairs
-    whose camera is known (``has_known_camera``: the mono stages)."""
+    whose camera is known (``has_known_camera``: the mono stages); ``hold_out``: frame ranges
+    held out instead of each sequence's last frames (``FrameRange``); ``memory_cache_gb``:
+    keep up to that many GB of decoded, labelled pairs in memory (``MemoryCachedSource``)."""
     from svs_model.data.real_pairs import RealPairsDataset
 
-    pairs = ds = RealPairsDataset(real_roots(root), split=split, known_camera=known_camera)
+    # a recipe's range may name a folder this run does not train on (its other sets still hold out)
+    pairs = ds = RealPairsDataset(real_roots(root), split=split, known_camera=known_camera, hold_out=hold_out,
+                                  strict_hold_out=False)
     if teacher is not None:
         from svs_model.train.teacher_labels import TeacherLabelledSource
 
         ds = TeacherLabelledSource(pairs, teacher)
+    if memory_cache_gb > 0:
+        ds = MemoryCachedSource(ds, int(memory_cache_gb * 2**30))
     if balance:
         ds = SubsetSource(ds, sqrt_balanced_indices(pairs.sequences))
     if flip:
@@ -478,6 +519,20 @@ class VSNTrainSet(Dataset):
         return {"left": image_tensor(s.left), "right": image_tensor(s.right)}
 
 
+class _CanonicalFrames:
+    """A source's samples seen through the canonical camera (``canonical_view``, no augmentation)."""
+
+    def __init__(self, source, canonical: Camera):
+        self.source, self.canonical, self.ids = source, canonical, list(source.ids)
+
+    def __len__(self) -> int:
+        return len(self.source)
+
+    def __getitem__(self, index: int) -> StereoSample:
+        s = self.source[index]
+        return s if s.right is None else canonical_view(s, None, self.canonical)
+
+
 class SMNTrainSet(Dataset):
     """SMN stage: {"left", "right"} (3, H, W) in [0, 1], {"disparity"} (1, H, W) px,
     {"valid"} (1, H, W) bool, at the SMN size.
@@ -489,8 +544,12 @@ class SMNTrainSet(Dataset):
 
     def __init__(self, source, smn_wh: tuple[int, int], fit: bool = True,
                  crop_wh: tuple[int, int] | None = None, photometric: float = 0.0,
-                 canonical: Camera | None = None):
+                 canonical: Camera | None = None, cache_bytes: int = 0):
         self.source, self.smn_wh, self.fit = source, tuple(smn_wh), fit
+        # canonical: the frame before cropping is the same at every epoch; keep up to
+        # cache_bytes of them (the warp costs more than the step's crop and colour changes)
+        self._frames = MemoryCachedSource(_CanonicalFrames(source, canonical), cache_bytes) \
+            if canonical is not None and cache_bytes > 0 else None
         self.canonical = canonical  # the canonical camera at the SMN size (then crops of its frame)
         # crop_wh: train on random crops of the SMN-size frame (fully convolutional: the
         # same disparity scale as at test time, more steps per minute).
@@ -501,10 +560,14 @@ class SMNTrainSet(Dataset):
         return len(self.source)
 
     def __getitem__(self, key: Key) -> dict:
-        s, rng = stereo_sample(self.source, key, "SMN training")
+        if self._frames is not None:
+            s, rng = stereo_sample(self._frames, key, "SMN training")
+        else:
+            s, rng = stereo_sample(self.source, key, "SMN training")
         w, h = s.size_wh
         if self.canonical is not None:
-            s = canonical_view(s, None, self.canonical)
+            if self._frames is None:
+                s = canonical_view(s, None, self.canonical)
             if rng is not None:
                 s = random_crop(s, rng, *self.crop_wh)
                 if self.photometric > 0:
@@ -564,14 +627,15 @@ class E2ETrainSet(Dataset):
 
 def stage_dataset(stage: str, source, vsn_wh: tuple[int, int], smn_wh: tuple[int, int], data: str,
                   crop_wh: tuple[int, int] | None = None, photometric: float = 0.0,
-                  crop_jitter: float = 0.0, canonical: Camera | None = None, fov_crop: float = 0.0) -> Dataset:
+                  crop_jitter: float = 0.0, canonical: Camera | None = None, fov_crop: float = 0.0,
+                  memory_cache_gb: float = 0.0) -> Dataset:
     """The torch Dataset of ``stage``. canonical: the canonical camera at the SMN size for a
     canonical preset (None: the whole-frame resize of the other presets)."""
     if stage == "vsn":
         return VSNTrainSet(source, vsn_wh, crop_jitter, canonical, fov_crop, photometric)
     if stage == "smn":
         return SMNTrainSet(source, smn_wh, fit=data != "sceneflow", crop_wh=crop_wh, photometric=photometric,
-                           canonical=canonical)
+                           canonical=canonical, cache_bytes=int(memory_cache_gb * 2**30))
     if stage == "e2e":
         return E2ETrainSet(source, vsn_wh, smn_wh, crop_jitter, canonical, fov_crop, photometric)
     raise SVSError(f"unknown stage {stage!r}; choose vsn, smn or e2e")

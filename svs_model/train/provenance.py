@@ -23,25 +23,31 @@ def file_sha256(path: str | os.PathLike) -> str:
     return h.hexdigest()
 
 
-def _relative_pairs(roots: list[Path], split: str, known_camera: bool = False) -> list[str]:
+def _relative_pairs(roots: list[Path], split: str, known_camera: bool = False,
+                    hold_out: tuple[str, ...] = ()) -> list[str]:
     """``<root folder name>/<left image path under the root>`` of every pair of ``split``."""
     from svs_model.data.real_pairs import RealPairsDataset
 
     out = []
     for root in roots:
         try:
-            ds = RealPairsDataset([root], split=split, known_camera=known_camera)
+            ds = RealPairsDataset([root], split=split, known_camera=known_camera, hold_out=hold_out,
+                                  strict_hold_out=False)
         except SVSError:
             continue  # a root too short for a held-out range has no val pairs
         out += [f"{Path(root).name}/{p.left.relative_to(root).as_posix()}" for p in ds.pairs]
     return sorted(out)
 
 
-def pair_set(roots: list[Path], split: str, known_camera: bool = False) -> dict:
-    """{"roots": folder names, "split", "n_pairs", "pairs_sha256"} of real pairs."""
-    pairs = _relative_pairs(roots, split, known_camera)
-    return {"roots": [Path(r).name for r in roots], "split": split, "n_pairs": len(pairs),
-            "pairs_sha256": hashlib.sha256("\n".join(pairs).encode()).hexdigest()}
+def pair_set(roots: list[Path], split: str, known_camera: bool = False, hold_out: tuple[str, ...] = ()) -> dict:
+    """{"roots": folder names, "split", "n_pairs", "pairs_sha256"} of real pairs (and the
+    ``hold_out`` frame ranges, when any)."""
+    pairs = _relative_pairs(roots, split, known_camera, hold_out)
+    out = {"roots": [Path(r).name for r in roots], "split": split, "n_pairs": len(pairs),
+           "pairs_sha256": hashlib.sha256("\n".join(pairs).encode()).hexdigest()}
+    if hold_out:
+        out["hold_out"] = list(hold_out)
+    return out
 
 
 def teacher_record(teacher: Path | None, roots: list[Path]) -> dict | None:
@@ -75,11 +81,12 @@ def weights_record(name_or_path: str | os.PathLike | None) -> dict | None:
 
 
 def real_pairs_provenance(roots: list[Path], val_roots: list[Path] | None, labels: str,
-                          teacher: Path | None, known_camera: bool = False) -> dict:
-    """The real-pairs part of a checkpoint's ``training_data`` (``known_camera``: as the
-    stage filtered its pairs)."""
+                          teacher: Path | None, known_camera: bool = False, hold_out: tuple[str, ...] = ()) -> dict:
+    """The real-pairs part of a checkpoint's ``training_data`` (``known_camera``, ``hold_out``:
+    as the stage filtered and split its pairs)."""
     val_roots = list(val_roots or [])
-    return {"train": pair_set(roots, "train", known_camera), "held_out": pair_set(roots, "val", known_camera),
+    return {"train": pair_set(roots, "train", known_camera, hold_out),
+            "held_out": pair_set(roots, "val", known_camera, hold_out),
             "held_out_whole": pair_set(val_roots, "all", known_camera) if val_roots else None,
             "known_camera_only": known_camera,
             "labels": labels, "teacher": teacher_record(teacher, [*roots, *val_roots]) if labels == "teacher" else None}

@@ -88,6 +88,17 @@ class StageRecipe:
     known_camera: ``real-pairs`` stages: train only on pairs whose camera is known (a
         calibration file, or KITTI's frame shape); a mono network cannot learn from a rig of
         unknown focal length and baseline.
+    hold_out: ``real-pairs`` stages: frame ranges held out for validation instead of the
+        last frames of the sequences they name (``SEQUENCE:FIRST-LAST``, ``FrameRange``).
+    matching_weight: smn stage, SMNs with ``match_hint``: weight of the L1 between the
+        correlation's soft-argmin and the labels (an explicit matching loss on the features).
+    true_right_weight: e2e stage: weight of the SMN's multi-scale loss on the true right
+        view (the pair's own), beside the loss on the synthetic one, so that matching real
+        views is not unlearnt while the SMN adapts to the VSN's renders.
+    memory_cache_gb: ``real-pairs`` stages: keep up to this many GB of decoded, labelled
+        real pairs in memory (0: read every sample from disk).
+    imagenet_init also starts an SMN's MobileNetV2 feature tower (``features="mobilenet_v2"``)
+    in the smn stage.
     """
 
     name: str
@@ -125,6 +136,10 @@ class StageRecipe:
     imagenet_init: bool = False
     synth_rig: str = "kitti"
     known_camera: bool = False
+    hold_out: tuple[str, ...] = ()
+    matching_weight: float = 0.0
+    true_right_weight: float = 0.0
+    memory_cache_gb: float = 0.0
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -332,5 +347,40 @@ RECIPES["mobile"] = Recipe(
                     mix=(("synth-driving", 300),), real_repeat=2, flip_swap=True, labels="teacher",
                     fov_crop=0.3, augment=0.5, synth_rig="varied", known_camera=True, ckpt_every=100,
                     log_every=20),
+    ),
+)
+
+# ``mobile2``: real photos, take 3 (issue 25). Three times the real data (the KITTI 2015
+# training frames with their ground truth, two more odometry drives), ground truth where it
+# exists and the teacher elsewhere, a stereo network whose features start from ImageNet and
+# whose correlation is supervised as a matcher. KITTI 2015 frames 107-149 (22 frames, the
+# last runs by frame id) are the validation set with ground truth; the other held-out sets
+# are the last frames of each sequence and ``--val-root`` folders.
+KITTI2015_VAL = "kitti2015_train:000107-000149"
+MOBILE2_SMN_STEPS, MOBILE2_VSN_STEPS, MOBILE2_E2E_STEPS = 6000, 2400, 800
+RECIPES["mobile2"] = Recipe(
+    preset="mobile2",
+    stages=(
+        StageRecipe(name="mobile2-smn", stage="smn", data="real-pairs", steps=MOBILE2_SMN_STEPS, batch_size=6,
+                    optimizer=OptimizerRecipe(name="adam", lr=5e-4, milestones=(int(MOBILE2_SMN_STEPS * 0.6),
+                                                                                int(MOBILE2_SMN_STEPS * 0.85)),
+                                              warmup_steps=100),
+                    grad_clip=10.0, crop_wh=(384, 128), augment=1.0, mix=(("synth-flying", 400),), real_repeat=2,
+                    flip_swap=True, labels="teacher", imagenet_init=True, matching_weight=0.5,
+                    hold_out=(KITTI2015_VAL,), memory_cache_gb=3.0, ckpt_every=200, log_every=20),
+        # Mono: the shipped ImageNet VSN continued on all known-camera pairs.
+        StageRecipe(name="mobile2-vsn", stage="vsn", data="real-pairs", steps=MOBILE2_VSN_STEPS, batch_size=6,
+                    optimizer=OptimizerRecipe(name="adam", lr=2e-4, milestones=(int(MOBILE2_VSN_STEPS * 0.7),),
+                                              warmup_steps=50),
+                    vsn_from="mobile-real-vsn", grad_clip=10.0, mix=(("synth-driving", 300),), real_repeat=2,
+                    flip_swap=True, labels="teacher", vsn_disparity_weight=10.0, fov_crop=0.3, augment=0.5,
+                    synth_rig="varied", known_camera=True, hold_out=(KITTI2015_VAL,), memory_cache_gb=3.0,
+                    ckpt_every=100, log_every=20),
+        StageRecipe(name="mobile2-e2e", stage="e2e", data="real-pairs", steps=MOBILE2_E2E_STEPS, batch_size=2,
+                    optimizer=OptimizerRecipe(name="adam", lr=5e-5, milestones=(int(MOBILE2_E2E_STEPS * 0.7),)),
+                    vsn_from="mobile2-vsn", smn_from="mobile2-smn", grad_clip=10.0,
+                    mix=(("synth-driving", 300),), real_repeat=2, flip_swap=True, labels="teacher",
+                    fov_crop=0.3, augment=0.5, synth_rig="varied", known_camera=True, true_right_weight=1.0,
+                    hold_out=(KITTI2015_VAL,), memory_cache_gb=3.0, ckpt_every=100, log_every=20),
     ),
 )

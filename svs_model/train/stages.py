@@ -146,12 +146,20 @@ def label_mask(recipe: StageRecipe, batch: dict, left: torch.Tensor, right: torc
 
 def make_smn_step(recipe: StageRecipe, sparse: bool):
     def smn_step(net: nn.Module, batch: dict, step: int) -> tuple[torch.Tensor, dict]:
-        pyramid = net(batch["left"], batch["right"])  # float32 levels, also under --amp (DispFullNet)
+        # float32 levels, also under --amp (DispFullNet)
+        if recipe.matching_weight > 0:
+            pyramid, hint = net(batch["left"], batch["right"], with_matching=True)
+        else:
+            pyramid, hint = net(batch["left"], batch["right"]), None
         weights = level_weights(len(pyramid), recipe.loss_schedule, _progress(recipe, step))
         valid = label_mask(recipe, batch, batch["left"], batch["right"], pyramid[-1])
         loss, per_level = multiscale_disparity_loss(pyramid, batch["disparity"], valid,
                                                     sparse=sparse, weights=weights)
         extra, parts = self_supervised_terms(recipe, batch["left"], batch["right"], pyramid[-1].float())
+        if hint is not None:
+            parts["matching"], _ = multiscale_disparity_loss([hint], batch["disparity"], valid, sparse=sparse,
+                                                             weights=[1.0])
+            extra = extra + recipe.matching_weight * parts["matching"]
         return loss + extra, {"l1_finest": per_level[-1].detach(), **{k: v.detach() for k, v in parts.items()}}
     return smn_step
 
@@ -169,6 +177,14 @@ def make_e2e_step(recipe: StageRecipe, sparse: bool, canonical: bool = False):
         loss, parts = e2e_loss(out["pyramid"], batch["disparity"], batch["valid"], right_vsn,
                                batch["right_vsn"], sparse=sparse, weights=weights,
                                vsn_weight=recipe.vsn_loss_weight)
+        if recipe.true_right_weight > 0:
+            # the SMN on the pair's own right view: labels at the pair's baseline
+            smn = net.module.smn if hasattr(net, "module") else net.smn
+            true_pyramid = smn(batch["left_smn"], batch["right_smn"])
+            ratio = batch["baseline_ratio"].view(-1, 1, 1, 1) if canonical else 1.0
+            parts["smn_true_right"], _ = multiscale_disparity_loss(
+                true_pyramid, batch["disparity"] * ratio, batch["valid"], sparse=sparse, weights=weights)
+            loss = loss + recipe.true_right_weight * parts["smn_true_right"]
         return loss, {k: v.detach() for k, v in parts.items()}
     return e2e_step
 
@@ -270,6 +286,16 @@ def build_model(run: StageRun, cfg: SVSConfig) -> SVSNet:
         if stage == "vsn":
             raise SVSError("--smn-from does not apply to the vsn stage")
         load_parts_from(model, run.smn_from, SMN_PARTS)
+    elif stage == "smn" and run.recipe.imagenet_init:
+        if cfg.smn.features != "mobilenet_v2":
+            raise SVSError(f"imagenet_init in the smn stage needs MobileNetV2 SMN features (preset mobile2), "
+                           f"not {cfg.smn.features!r}")
+        if run.imagenet is None:
+            raise SVSError(f"{run.recipe.name} starts the SMN's feature tower from ImageNet: give --imagenet FILE "
+                           "(the MobileNetV2 1.0 TFLite file, docs/data.md)")
+        from svs_model.networks.tflite_weights import load_imagenet_encoder
+
+        load_imagenet_encoder(model.smn.mobilenet, run.imagenet)
     return model
 
 
@@ -289,8 +315,12 @@ def open_real_sources(run: StageRun, render_wh: tuple[int, int]):
     proxy_cache = run.proxy_cache or run.out_dir / "proxy-cache"
     known = r.known_camera
     real_train = open_real_pairs(run.root, "train", labels, proxy_cache, flip=r.flip_swap,
-                                 balance=r.sequence_balance, teacher=teacher, known_camera=known)
-    real_val = open_real_pairs(run.root, "val", labels, proxy_cache, teacher=teacher, known_camera=known)
+                                 balance=r.sequence_balance, teacher=teacher, known_camera=known,
+                                 hold_out=r.hold_out,
+                                 # the smn stage keeps its canonical frames instead (SMNTrainSet)
+                                 memory_cache_gb=r.memory_cache_gb if r.stage != "smn" else 0.0)
+    real_val = open_real_pairs(run.root, "val", labels, proxy_cache, teacher=teacher, known_camera=known,
+                               hold_out=r.hold_out)
     if run.val_roots:
         real_val = ConcatSource([real_val, open_real_pairs(run.val_roots, "all", labels, proxy_cache,
                                                            teacher=teacher, known_camera=known)])
@@ -337,7 +367,8 @@ def run_stage(run: StageRun, info: DistInfo | None = None) -> Path:
     canonical = canonical_camera(*cfg.smn_size_wh) if cfg.canonical else None
     train_set = stage_dataset(r.stage, train_source, cfg.vsn_size_wh, cfg.smn_size_wh, r.data,
                               crop_wh=r.crop_wh, photometric=r.augment, crop_jitter=r.crop_jitter,
-                              canonical=canonical, fov_crop=r.fov_crop)
+                              canonical=canonical, fov_crop=r.fov_crop,
+                              memory_cache_gb=r.memory_cache_gb if r.stage == "smn" else 0.0)
     val_set = stage_dataset(r.stage, val_source, cfg.vsn_size_wh, cfg.smn_size_wh, r.data, canonical=canonical)
     step_fn = {"vsn": lambda: make_canonical_vsn_step(r) if cfg.canonical else vsn_step,
                "smn": lambda: make_smn_step(r, sparse),
@@ -364,7 +395,7 @@ def run_stage(run: StageRun, info: DistInfo | None = None) -> Path:
             "training_data": {"data": r.data, "root": _root_record(run.root, r.data),
                               "num_samples": len(train_source), "val_samples": len(val_source),
                               "real_pairs": (real_pairs_provenance(real_roots(run.root), run.val_roots, r.labels,
-                                                                   run.teacher, r.known_camera)
+                                                                   run.teacher, r.known_camera, r.hold_out)
                                              if r.data == "real-pairs" else None),
                               "synth_mix": [{"data": d, "scenes": n, "rig": r.synth_rig} for d, n in r.mix],
                               "val_held_out": held_out,

@@ -85,11 +85,22 @@ def teacher_labels(left_file: Path, right_file: Path | None, size_wh: tuple[int,
             np.where(keep_r, disp_r, 0).astype(np.float32))
 
 
+def merge_labels(gt_px: np.ndarray, gt_valid: np.ndarray, teacher_px: np.ndarray,
+                 teacher_valid: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(H, W) disparity px and valid: the ground truth wherever it is valid, the teacher's
+    estimate at the other pixels where the teacher passed its checks."""
+    gt_valid = gt_valid.astype(bool)
+    disp = np.where(gt_valid, gt_px, np.where(teacher_valid, teacher_px, 0)).astype(np.float32)
+    return disp, gt_valid | teacher_valid.astype(bool)
+
+
 class TeacherLabelledSource:
     """A source of real pairs (samples with ``meta["left_path"]``), with the teacher's dense
     labels as ``disparity_px`` / ``valid`` and the right view's map as
     ``disparity_right_px`` wherever the teacher folder has them (``meta["gt"] = "teacher"``).
-    Pairs without teacher files pass through unlabelled."""
+    A pair that carries ground truth keeps it where it is valid, with the teacher's labels
+    filling the other pixels (``merge_labels``; ``meta["gt"] = "kitti+teacher"``).
+    Pairs without teacher files pass through with what they carry."""
 
     def __init__(self, source, teacher_root: str | os.PathLike, options: TeacherOptions = TeacherOptions()):
         root = Path(teacher_root)
@@ -108,5 +119,11 @@ class TeacherLabelledSource:
         if files is None:
             return s
         disp, valid, disp_right = teacher_labels(files[0], files[1], s.size_wh, self.options)
+        if s.disparity_px is not None and s.valid is not None:
+            # ground truth where it exists (sparse, like the paper's LiDAR), the teacher elsewhere
+            disp, valid = merge_labels(s.disparity_px, s.valid, disp, valid)
+            gt = f"{s.meta.get('gt', 'gt')}+teacher"
+        else:
+            gt = "teacher"
         return replace(s, disparity_px=disp, valid=valid, disparity_right_px=disp_right,
-                       meta={**s.meta, "gt": "teacher", "teacher_file": str(files[0])})
+                       meta={**s.meta, "gt": gt, "teacher_file": str(files[0])})
