@@ -23,7 +23,11 @@ from svs_model.networks.layers import (
     deconv_leaky,
     msra_init,
 )
-from svs_model.networks.mobilenet import MOBILENET_TAP_CHANNELS, MobileNetV2Encoder, rgb01_to_mobilenet
+from svs_model.networks.mobilenet import (
+    MOBILENET_TAP_CHANNELS,
+    MobileNetV2Encoder,
+    rgb01_to_mobilenet,
+)
 from svs_model.ops import correlation1d
 
 SIZE_MULTIPLE = 64  # six stride-2 stages
