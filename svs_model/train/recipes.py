@@ -357,7 +357,7 @@ RECIPES["mobile"] = Recipe(
 # last runs by frame id) are the validation set with ground truth; the other held-out sets
 # are the last frames of each sequence and ``--val-root`` folders.
 KITTI2015_VAL = "kitti2015_train:000107-000149"
-MOBILE2_SMN_STEPS, MOBILE2_VSN_STEPS, MOBILE2_E2E_STEPS = 6000, 2400, 800
+MOBILE2_SMN_STEPS, MOBILE2_VSN_STEPS, MOBILE2_E2E_STEPS = 2400, 1500, 600
 RECIPES["mobile2"] = Recipe(
     preset="mobile2",
     stages=(
