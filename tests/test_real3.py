@@ -150,7 +150,7 @@ def test_match_hint_is_the_soft_argmin_of_the_correlation():
     p /= p.sum(1, keepdims=True)
     expected = 4.0 * (p * np.arange(7)[None, :, None, None]).sum(1, keepdims=True)
     assert np.allclose(hint.detach().numpy(), expected, atol=1e-5)
-    assert 0.0 <= float(hint.min()) and float(hint.max()) <= 24.0
+    assert float(hint.min()) >= 0.0 and float(hint.max()) <= 24.0
 
 
 def test_matching_loss_trains_the_features_and_the_hint_is_an_input_only():
