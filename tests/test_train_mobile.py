@@ -116,3 +116,32 @@ def test_the_mobile_recipe_chains_its_three_stages(tmp_path):
     assert cfg["initial_weights"]["vsn"]["imagenet"]["file"] == TFLITE.name
     smn = json.loads((out[0] / "config.json").read_text())
     assert smn["initial_weights"]["smn"]["checkpoint"] == "tiny-smn-match"
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not TFLITE.is_file(), reason="the MobileNetV2 TFLite file is not in ../shared")
+def test_the_mobile2_recipe_chains_its_three_stages_with_matching_and_true_right_terms(tmp_path):
+    """`svs train recipe --preset mobile2`: the SMN's features from ImageNet (its matching
+    loss logged), the VSN from the shipped mobile-real-vsn, e2e from both with the SMN also
+    supervised on the true right view; one step each on a folder made here."""
+    from svs_model.checkpoint import read_weights
+    from svs_model.networks.tflite_weights import read_mobilenet_v2_tflite
+    from svs_model.train.stages import run_recipe
+
+    teacher = tmp_path / "teacher"
+    root = _drive(tmp_path / "pairs" / "drive", 8, teacher)
+    out = run_recipe("mobile2", tmp_path / "out", steps=1, batch_size=1, num_scenes=1, progress=False,
+                     real_roots=[root], teacher=teacher, imagenet=TFLITE, num_workers=0, device="cpu")
+    assert [p.name for p in out] == ["mobile2-smn", "mobile2-vsn", "mobile2-e2e"]
+    smn = json.loads((out[0] / "config.json").read_text())
+    assert smn["initial_weights"]["smn"] is None and smn["config"]["smn"]["features"] == "mobilenet_v2"
+    history = json.loads((tmp_path / "out" / "runs" / "mobile2-smn" / "history.json").read_text())
+    assert "matching" in history[-1]
+    e2e_history = json.loads((tmp_path / "out" / "runs" / "mobile2-e2e" / "history.json").read_text())
+    assert e2e_history[-1]["smn_true_right"] > 0
+    vsn = json.loads((out[1] / "config.json").read_text())
+    assert vsn["initial_weights"]["vsn"]["checkpoint"] == "mobile-real-vsn"
+    # one Adam step at lr warm-up moved the ImageNet stem only a little: it started there
+    stem = read_weights(out[0])["smn.mobilenet.stem.weight"]
+    imagenet = read_mobilenet_v2_tflite(TFLITE)["encoder.stem.weight"]
+    assert (stem - imagenet).abs().max() < 1e-2 < imagenet.abs().max()
