@@ -28,6 +28,9 @@ import cv2
 import numpy as np
 
 from svs_model.camera import KITTI_BASELINE_M, KITTI_CX, KITTI_CY, KITTI_FX, KITTI_SIZE_WH, Camera
+from svs_model.camera import (
+    assumed_camera as assumed_camera,  # its old home: callers may import it here
+)
 from svs_model.data.sample import StereoSample
 from svs_model.errors import SVSError
 
@@ -46,15 +49,6 @@ def canonical_camera(width: int, height: int) -> Camera:
     f = KITTI_FX * s
     return Camera(fx=f, fy=f, cx=(KITTI_CX + 0.5) * s - 0.5, cy=(KITTI_CY + 0.5) * s - 0.5,
                   baseline_m=CANONICAL_BASELINE_M, width=int(width), height=int(height))
-
-
-def assumed_camera(width: int, height: int) -> Camera:
-    """The camera assumed for a photo without calibration: KITTI's field of view across the
-    width, square pixels, the principal point where KITTI's sits, KITTI's baseline."""
-    s = width / KITTI_SIZE_WH[0]
-    f = KITTI_FX * s
-    return Camera(fx=f, fy=f, cx=KITTI_CX / KITTI_SIZE_WH[0] * width, cy=KITTI_CY / KITTI_SIZE_WH[1] * height,
-                  baseline_m=KITTI_BASELINE_M, width=int(width), height=int(height))
 
 
 @dataclass(frozen=True)

@@ -1,4 +1,5 @@
-"""Pinhole stereo camera: intrinsics of the left (reference) view plus the baseline."""
+"""Pinhole stereo camera: intrinsics of the left (reference) view plus the baseline, and the
+numbers a real one can have."""
 
 from __future__ import annotations
 
@@ -25,6 +26,10 @@ KITTI_CAMERA_HEIGHT_M = 1.65
 FOCAL_RANGE_PX = (1e-2, 1e7)
 BASELINE_RANGE_M = (1e-6, 1e6)
 FOCAL_BASELINE_RANGE = (1e-2, 1e7)  # px m: the depth in metres at a disparity of 1 px
+# The principal point of a real camera lies in its image (a crop can move it out): at most
+# this many image widths / heights outside the image. --cx 1e300 made the canonical warp's
+# shift overflow into NaN disparity.
+PRINCIPAL_POINT_MARGIN = 4.0
 OPTION_NAMES = {"fx": "--fx", "fy": "--fy", "cx": "--cx", "cy": "--cy", "baseline_m": "--baseline"}
 
 
@@ -81,13 +86,23 @@ class Camera:
         return cls(**{k: d[k] for k in ("fx", "fy", "cx", "cy", "baseline_m", "width", "height")})
 
 
+def _number(value, name: str, where: str) -> float:
+    """``value`` as a float; SVSError when it is none (a string, a 400-digit integer)."""
+    try:
+        return float(value)
+    except (TypeError, ValueError, OverflowError):
+        text = str(value) if len(str(value)) <= 20 else f"{str(value)[:20]}... ({len(str(value))} characters)"
+        raise SVSError(f"{where}{name} must be a number, got {text}") from None
+
+
 def check_camera(fx: float, baseline_m: float, fy: float | None = None, cx: float | None = None,
                  cy: float | None = None, width: int | None = None, height: int | None = None,
                  source: str = "", names: dict[str, str] | None = None) -> None:
     """Refuse camera numbers that would make depth NaN, inf or 0: fx, fy (px) and baseline_m
     (m) finite, positive and within ``FOCAL_RANGE_PX`` / ``BASELINE_RANGE_M``, fx x baseline_m
     within ``FOCAL_BASELINE_RANGE``; cx, cy (px)
-    finite; width, height (px) >= 1. The one camera check of the CLI options, the
+    finite and, when the image size is given, at most ``PRINCIPAL_POINT_MARGIN`` image
+    sizes outside the image; width, height (px) >= 1. The one camera check of the CLI options, the
     calibration files and the explorer (None: not given, not checked).
 
     source: what the numbers came from, the message's prefix (a file name; "" for options).
@@ -101,7 +116,7 @@ def check_camera(fx: float, baseline_m: float, fy: float | None = None, cx: floa
         if value is None:
             continue
         name = names.get(key, key)
-        v = float(value)
+        v = _number(value, name, where)
         if not (math.isfinite(v) and v > 0):
             raise SVSError(f"{where}{name} must be a finite positive number, got {v:g}")
         if not lo <= v <= hi:
@@ -110,16 +125,24 @@ def check_camera(fx: float, baseline_m: float, fy: float | None = None, cx: floa
             raise SVSError(f"{where}{name} {v:g} {unit} is not a plausible {what} (expected "
                            f"{lo:g} to {hi:g} {unit}): depth and 3-D points would {effect}")
     if fx is not None and baseline_m is not None:
-        product, (lo, hi) = float(fx) * float(baseline_m), FOCAL_BASELINE_RANGE
+        product, (lo, hi) = _number(fx, "fx", where) * _number(baseline_m, "baseline", where), FOCAL_BASELINE_RANGE
         if not lo <= product <= hi:
             raise SVSError(f"{where}{names.get('fx', 'fx')} x {names.get('baseline_m', 'baseline')} = {product:g} "
                            f"px m is not plausible (expected {lo:g} to {hi:g}): depth at a disparity of 1 px "
                            f"would be {product:g} m")
-    for key, value in (("cx", cx), ("cy", cy)):
-        if value is not None and not math.isfinite(float(value)):
-            raise SVSError(f"{where}{names.get(key, key)} must be finite, got {value}")
     if (width is not None and width < 1) or (height is not None and height < 1):
         raise SVSError(f"{where}image size must be positive, got {width}x{height}")
+    for key, value, size in (("cx", cx, width), ("cy", cy, height)):
+        if value is None:
+            continue
+        v = _number(value, names.get(key, key), where)
+        if not math.isfinite(v):
+            raise SVSError(f"{where}{names.get(key, key)} must be finite, got {value}")
+        if size is not None and not -PRINCIPAL_POINT_MARGIN * size <= v <= (1 + PRINCIPAL_POINT_MARGIN) * size:
+            lo, hi = -PRINCIPAL_POINT_MARGIN * size, (1 + PRINCIPAL_POINT_MARGIN) * size
+            raise SVSError(f"{where}{names.get(key, key)} {v:g} px is not a plausible principal point "
+                           f"for an image {size} px {'wide' if key == 'cx' else 'high'} (expected "
+                           f"{lo:g} to {hi:g} px: at most {PRINCIPAL_POINT_MARGIN:g} image sizes outside it)")
 
 
 def kitti_default_camera(width: int = KITTI_SIZE_WH[0], height: int = KITTI_SIZE_WH[1]) -> Camera:
