@@ -33,12 +33,18 @@ from svs_model.camera import (
 )
 from svs_model.data.sample import StereoSample
 from svs_model.errors import SVSError
+from svs_model.geometry import resize_rgb
 
 FRAME_MULTIPLE = 64  # the SMN's total stride: frames grow in whole strides
 # Input pixels allowed to fall outside the frame before it grows (they get the nearest
 # prediction): one KITTI row past the 640x192 window does not cost 64 more rows.
 LOSS_TOLERANCE_PX = 4.0
 MAX_FRAME_FACTOR = 3  # at most 3x the window per side: a bound on memory for odd cameras
+# Cameras the canonical frame cannot serve (docs/camera.md, "Cameras refused"): --fx 1 put
+# 0.01 % of a photo into a 4480x1344 frame (1.6 GB, 40 s), --fx 1e6 shrank it below a pixel.
+MIN_KEPT_SHARE = 0.5        # at least half of the photo's area must land inside the frame
+MIN_FOOTPRINT_PX = 32       # and span at least this many frame pixels each way (check_image's minimum)
+MAX_FRAME_PIXELS = 4_000_000  # the SMN frame's area: about 16 times a 640x192 window's memory
 CANONICAL_BASELINE_M = KITTI_BASELINE_M
 
 
@@ -67,6 +73,24 @@ class CanonicalWarp:
     input_wh: tuple[int, int]
 
     @property
+    def is_resize(self) -> bool:
+        """True when the warp is a plain resize of the whole input onto the whole frame
+        (scale, no shift beyond the pixel-centre convention)."""
+        (w, h), (fw, fh) = self.input_wh, self.frame_wh
+        return (self.window_xy == (0, 0) and math.isclose(self.sx * w, fw) and math.isclose(self.sy * h, fh)
+                and math.isclose(self.tx, 0.5 * self.sx - 0.5, abs_tol=1e-9)
+                and math.isclose(self.ty, 0.5 * self.sy - 0.5, abs_tol=1e-9))
+
+    def kept_share(self) -> float:
+        """Fraction (0..1) of the input's area that lands inside the frame."""
+        (w, h), (fw, fh) = self.input_wh, self.frame_wh
+        x0, x1 = self.tx - 0.5 * self.sx, self.tx + (w - 0.5) * self.sx
+        y0, y1 = self.ty - 0.5 * self.sy, self.ty + (h - 0.5) * self.sy
+        kept_x = max(0.0, min(x1, fw - 0.5) - max(x0, -0.5)) / (x1 - x0)
+        kept_y = max(0.0, min(y1, fh - 0.5) - max(y0, -0.5)) / (y1 - y0)
+        return kept_x * kept_y
+
+    @property
     def matrix(self) -> np.ndarray:
         """(2, 3) float64 affine matrix input -> frame (OpenCV's warpAffine form)."""
         return np.array([[self.sx, 0.0, self.tx], [0.0, self.sy, self.ty]])
@@ -84,7 +108,41 @@ def _grow(lost_px: float, multiple: int, limit: int) -> int:
     """Pixels to add on one side so at most LOSS_TOLERANCE_PX of the input stays outside."""
     if lost_px <= LOSS_TOLERANCE_PX:
         return 0
+    if not math.isfinite(lost_px):  # math.ceil(inf) raises OverflowError
+        return limit
     return min(limit, multiple * math.ceil((lost_px - LOSS_TOLERANCE_PX) / multiple))
+
+
+def resize_warp(input_wh: tuple[int, int], frame_wh: tuple[int, int]) -> CanonicalWarp:
+    """The whole ``input_wh`` image resized onto the whole ``frame_wh`` frame (the ``tiny``
+    presets' warp): ``x_f + 0.5 = (x + 0.5) * fw / w``."""
+    (w, h), (fw, fh) = input_wh, frame_wh
+    sx, sy = fw / w, fh / h
+    return CanonicalWarp(sx=sx, sy=sy, tx=0.5 * sx - 0.5, ty=0.5 * sy - 0.5, frame_wh=(int(fw), int(fh)),
+                         window_xy=(0, 0), input_wh=(int(w), int(h)))
+
+
+def check_warp(warp: CanonicalWarp, what: str = "camera") -> CanonicalWarp:
+    """Refuse a warp the networks cannot use: less than ``MIN_KEPT_SHARE`` of the input in
+    the frame, a footprint under ``MIN_FOOTPRINT_PX`` a side, or a frame above
+    ``MAX_FRAME_PIXELS``. SVSError naming ``what`` and the numbers; returns ``warp``."""
+    (w, h), (fw, fh) = warp.input_wh, warp.frame_wh
+    values = (warp.sx, warp.sy, warp.tx, warp.ty)
+    if not all(math.isfinite(v) for v in values) or warp.sx <= 0 or warp.sy <= 0:
+        raise SVSError(f"{what}: the canonical warp is not finite (scale {warp.sx:g} x {warp.sy:g})")
+    foot_w, foot_h = w * warp.sx, h * warp.sy
+    share = warp.kept_share()
+    hint = "check fx, fy, cx, cy (pixels of the image as given)"
+    if foot_w < MIN_FOOTPRINT_PX or foot_h < MIN_FOOTPRINT_PX:
+        raise SVSError(f"{what}: the photo would shrink to {foot_w:.3g}x{foot_h:.3g} px in the network's "
+                       f"canonical frame (at least {MIN_FOOTPRINT_PX} px a side needed): {hint}")
+    if share < MIN_KEPT_SHARE:
+        raise SVSError(f"{what}: only {100 * share:.3g} % of the photo would reach the network's canonical "
+                       f"frame (at least {100 * MIN_KEPT_SHARE:g} % needed): {hint}")
+    if fw * fh > MAX_FRAME_PIXELS:
+        raise SVSError(f"{what}: the canonical frame would be {fw}x{fh} px, above the "
+                       f"{MAX_FRAME_PIXELS / 1e6:g} MP bound: {hint}")
+    return warp
 
 
 def canonical_warp(camera: Camera, canonical: Camera, extend: bool = False,
@@ -97,6 +155,9 @@ def canonical_warp(camera: Camera, canonical: Camera, extend: bool = False,
     w, h = camera.width, camera.height
     sx, sy = canonical.fx / camera.fx, canonical.fy / camera.fy
     tx, ty = canonical.cx - sx * camera.cx, canonical.cy - sy * camera.cy
+    if not all(math.isfinite(v) for v in (sx, sy, tx, ty)):
+        raise SVSError(f"canonical camera: the warp of fx {camera.fx:g}, cx {camera.cx:g}, cy {camera.cy:g} "
+                       "is not finite")
     cw, ch = canonical.width, canonical.height
     left = right = top = bottom = 0
     if extend:
@@ -118,6 +179,8 @@ def warp_image(image: np.ndarray, warp: CanonicalWarp) -> np.ndarray:
     h, w = image.shape[:2]
     if (w, h) != warp.input_wh:
         raise SVSError(f"canonical warp: image is {w}x{h}, the warp was made for {warp.input_wh[0]}x{warp.input_wh[1]}")
+    if warp.is_resize:  # cv2.resize is this map exactly (area filter when shrinking)
+        return resize_rgb(image, *warp.frame_wh)
     src, m = image, warp.matrix
     if warp.sx < 0.9 or warp.sy < 0.9:
         rw, rh = max(1, round(w * warp.sx)), max(1, round(h * warp.sy))
@@ -145,12 +208,17 @@ def coverage(warp: CanonicalWarp) -> np.ndarray:
     return warp_nearest(np.ones((h, w), bool), warp)
 
 
-def unwarp_map(frame_map: np.ndarray, warp: CanonicalWarp, linear: bool = True) -> np.ndarray:
-    """(h_f, w_f) frame map -> (H, W) at the input's pixels (bilinear or nearest); input
-    pixels past the frame take the nearest frame value."""
+def unwarp_map(frame_map: np.ndarray, warp: CanonicalWarp, linear: bool = False) -> np.ndarray:
+    """(h_f, w_f) frame map -> (H, W) at the input's pixels, nearest (the protocol's
+    interpolation, docs/method.md) or bilinear; input pixels past the frame take the
+    nearest frame value. A plain resize is ``cv2.resize`` (INTER_NEAREST_EXACT: pixel
+    centres, as ``geometry.resize_disparity``)."""
     fw, fh = warp.frame_wh
     if frame_map.shape[:2] != (fh, fw):
         raise SVSError(f"canonical warp: map is {frame_map.shape[1]}x{frame_map.shape[0]}, the frame {fw}x{fh}")
+    if warp.is_resize:
+        return cv2.resize(np.ascontiguousarray(frame_map), warp.input_wh,
+                          interpolation=cv2.INTER_LINEAR if linear else cv2.INTER_NEAREST_EXACT)
     flags = (cv2.INTER_LINEAR if linear else cv2.INTER_NEAREST) | cv2.WARP_INVERSE_MAP
     return cv2.warpAffine(np.ascontiguousarray(frame_map), warp.matrix, warp.input_wh, flags=flags,
                           borderMode=cv2.BORDER_REPLICATE)

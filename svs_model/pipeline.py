@@ -1,8 +1,11 @@
 """Inference: any image size in, a complete ``Prediction`` out (paper Sec. 4.1 protocol).
 
-The whole image is resized (no crop) to the VSN size and to the SMN size (2x); the
-predicted disparity is resized (nearest) back to the original size and multiplied by
-W_orig / W_net so that it is in original-image pixels; depth = fx * B / disparity.
+One path for every preset: the camera is resolved (``svs_model.camera.resolve_camera``),
+the image warped into the network's frame (``svs_model.canonical``: the canonical camera's
+frame for canonical presets; for the others a plain resize of the whole image, no crop, to
+the SMN size and to the VSN size), the networks run, and the disparity is mapped back
+(nearest) to the image's pixels, divided by the warp's scale (W_orig / W_net for a resize)
+and by the baseline ratio; depth = fx * B / disparity with the image's own camera.
 
 The presets' SMN sizes are multiples of 64, as the SMN's six stride-2 stages need. A
 network built for another size goes through ``SVSNet.match``, which pads the pair on the
@@ -21,7 +24,16 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from svs_model.camera import Camera
+from svs_model.camera import Camera, ResolvedCamera, resolve_camera
+from svs_model.canonical import (
+    CanonicalWarp,
+    canonical_camera,
+    canonical_warp,
+    check_warp,
+    resize_warp,
+    unwarp_map,
+    warp_image,
+)
 from svs_model.checkpoint import (
     SHIPPED_DIR,
     checkpoint_config,
@@ -31,7 +43,7 @@ from svs_model.checkpoint import (
 )
 from svs_model.config import DEFAULT_CHECKPOINT, SYNTH_CHECKPOINT, SVSConfig, get_preset
 from svs_model.errors import SVSError
-from svs_model.geometry import disparity_to_depth, resize_disparity, resize_rgb
+from svs_model.geometry import disparity_to_depth, resize_rgb
 from svs_model.networks.layers import cast_network
 from svs_model.networks.svsnet import SVSNet
 from svs_model.prediction import MODE_PARTS, MODES, Prediction
@@ -119,16 +131,43 @@ class SVSPipeline:
             self.model = cast_network(copy.deepcopy(self.model), dtype)
 
     def predict(self, image_rgb_uint8: np.ndarray, right: np.ndarray | None = None,
-                camera: Camera | None = None, mode: str = "svs") -> Prediction:
+                camera: Camera | ResolvedCamera | None = None, mode: str = "svs") -> Prediction:
         """One frame. image: (H, W, 3) uint8 RGB (float in [0, 1] accepted); right: the real
         right view (same size) for ``stereo_gt_right``; camera: of the original image
-        (rescaled if its size differs). Returns a Prediction with every field filled."""
+        (rescaled if its size differs; a ``ResolvedCamera`` keeps its source, a bare
+        ``Camera`` counts as a calibration, None takes ``resolve_camera``'s default).
+        Returns a Prediction with every field filled."""
         return self.predict_batch([image_rgb_uint8], None if right is None else [right],
                                   None if camera is None else [camera], mode)[0]
 
+    def resolve(self, image: np.ndarray, camera: Camera | ResolvedCamera | None) -> ResolvedCamera:
+        """The ResolvedCamera of ``image`` (H, W, 3) for ``camera`` as ``predict`` takes it."""
+        ih, iw = image.shape[:2]
+        if camera is None:
+            return resolve_camera(iw, ih)
+        if isinstance(camera, Camera):
+            camera = ResolvedCamera(camera, "calibration", "camera given to SVSPipeline")
+        return camera.resized(iw, ih)
+
+    def network_warp(self, camera: Camera) -> CanonicalWarp:
+        """The warp of an image taken with ``camera`` (its size: the image's) into the SMN's
+        frame: the canonical camera's (grown) frame for canonical presets, else a plain
+        resize to the SMN size. SVSError for a camera the frame cannot serve (``check_warp``)."""
+        size = (camera.width, camera.height)
+        if not self.config.canonical:
+            return resize_warp(size, self.config.smn_size_wh)
+        canonical = canonical_camera(*self.config.smn_size_wh)
+        return check_warp(canonical_warp(camera, canonical, extend=True))
+
     def predict_batch(self, images: list[np.ndarray], rights: list[np.ndarray] | None = None,
-                      cameras: list[Camera | None] | None = None, mode: str = "svs") -> list[Prediction]:
-        """Several frames through one batched forward (sizes may differ: each is resized)."""
+                      cameras: list[Camera | ResolvedCamera | None] | None = None,
+                      mode: str = "svs") -> list[Prediction]:
+        """Several frames; those whose network frames have one size run as one batched forward.
+
+        The one inference path (docs/method.md): resolve the camera -> warp into the network's
+        frame (``network_warp``: a plain resize is a warp with no shift) -> VSN (the frame at
+        1 / smn_scale) and SMN -> disparity unwarped (nearest) to the image's pixels and its
+        own baseline -> depth = fx * B / d with the image's camera."""
         t0 = time.perf_counter()
         if mode not in MODES:
             raise SVSError(f"mode must be one of {', '.join(MODES)}, got {mode!r}")
@@ -146,36 +185,48 @@ class SVSPipeline:
         cameras = list(cameras) if cameras is not None else [None] * len(images)
         if len(cameras) != len(images):
             raise SVSError(f"got {len(cameras)} cameras for {len(images)} images")
-        if self.config.canonical:
-            return [self._predict_canonical(im, None if rights is None else rights[i], cameras[i], mode)
-                    for i, im in enumerate(images)]
+        resolved = [self.resolve(im, cam) for im, cam in zip(images, cameras, strict=True)]
+        warps = [self.network_warp(r.camera) for r in resolved]  # every camera checked before any work
+        s = self.config.smn_scale
+        groups: dict[tuple[int, int], list[int]] = {}
+        for i, w in enumerate(warps):
+            groups.setdefault(w.frame_wh, []).append(i)
+        preds: list[Prediction | None] = [None] * len(images)
+        for index in groups.values():
+            batch = self._predict_group([images[i] for i in index],
+                                        None if rights is None else [rights[i] for i in index],
+                                        [resolved[i] for i in index], [warps[i] for i in index], mode, s)
+            for i, p in zip(index, batch, strict=True):
+                preds[i] = p
+        total = (time.perf_counter() - t0) * 1e3 / len(images)
+        for p in preds:
+            p.timings_ms["total"] = total
+        return preds
 
-        (w, h), (sw, sh) = self.config.vsn_size_wh, self.config.smn_size_wh
-        left_vsn = to_tensor([resize_rgb(im, w, h) for im in images], self.device)
+    def _predict_group(self, images: list[np.ndarray], rights: list[np.ndarray] | None,
+                       resolved: list[ResolvedCamera], warps: list[CanonicalWarp], mode: str,
+                       s: int) -> list[Prediction]:
+        """Frames whose warps share one frame size: one forward; see ``predict_batch``."""
+        t0 = time.perf_counter()
+        vsn_warps = [w.scaled(1 / s) for w in warps]
+        smn_frames = [warp_image(im, w) for im, w in zip(images, warps, strict=True)]
+        # The VSN's input as each preset trained: the photo resized to the VSN size (augment.py)
+        # for a plain resize, the SMN frame halved for the canonical camera (canonical_sample);
+        # the canonical checkpoints lose 0.37 px EPE on KITTI 2015's frame when fed the photo warped directly.
+        left_vsn = to_tensor([resize_rgb(f, *vw.frame_wh) if self.config.canonical else warp_image(im, vw)
+                              for im, f, vw in zip(images, smn_frames, vsn_warps, strict=True)], self.device)
         left_smn = right_smn = None
         if mode != "prob_disp":
-            left_smn = to_tensor([resize_rgb(im, sw, sh) for im in images], self.device)
+            left_smn = to_tensor(smn_frames, self.device)
             if mode == "stereo_gt_right":
-                right_smn = to_tensor([resize_rgb(r, sw, sh) for r in rights], self.device)
+                right_smn = to_tensor([warp_image(r, w) for r, w in zip(rights, warps, strict=True)], self.device)
         t1 = time.perf_counter()
-        if self.runner is not None:
-            vsn_out, smn_out = self._run_graph(mode, left_vsn, left_smn, right_smn)
-            t2 = time.perf_counter()
-        else:
-            with torch.inference_mode():
-                vsn_out = self.model.synthesize(left_vsn)
-                t2 = time.perf_counter()
-                smn_out = None
-                if mode != "prob_disp":
-                    if mode == "svs":
-                        right_smn = self.model.upsample(vsn_out["right"])
-                    smn_out = self.model.match(left_smn, right_smn)
-        t3 = time.perf_counter()
-
+        vsn_out, smn_out, t_vsn = self._run_networks(mode, left_vsn, left_smn, right_smn)
+        t2 = time.perf_counter()
         prob = vsn_out["prob"].float().cpu().numpy()
         prob_disp = vsn_out["prob_disparity"][:, 0].float().cpu().numpy()
         if mode == "stereo_gt_right":
-            right_views = np.stack([resize_rgb(r, w, h) for r in rights])
+            right_views = [warp_image(r, w) for r, w in zip(rights, vsn_warps, strict=True)]
         else:
             right_views = to_uint8_rgb(vsn_out["right"])
         if smn_out is not None:
@@ -183,98 +234,48 @@ class SVSPipeline:
             pyramids = [[lvl[i, 0].float().cpu().numpy() for lvl in smn_out["pyramid"]] for i in range(len(images))]
         else:
             net_disp, pyramids = prob_disp, [[] for _ in images]
-
+        # the networks' disparity is for the canonical baseline (mono, canonical presets) or
+        # the image's own (resized presets; stereo on a real right view): d = d_net / sx * B / B_net
+        canonical_baseline = canonical_camera(*self.config.smn_size_wh).baseline_m if self.config.canonical else None
         preds = []
         for i, im in enumerate(images):
-            ih, iw = im.shape[:2]
-            disparity_px = resize_disparity(net_disp[i], iw, ih)
-            cam = cameras[i]
-            if cam is not None and (cam.width, cam.height) != (iw, ih):
-                cam = cam.resized(iw, ih)
-            depth_m = None if cam is None else disparity_to_depth(disparity_px, cam.fx, cam.baseline_m)
+            cam = resolved[i].camera
+            net_warp = warps[i] if smn_out is not None else vsn_warps[i]
+            baseline_net = canonical_baseline if canonical_baseline and mode != "stereo_gt_right" else cam.baseline_m
+            ratio = cam.baseline_m / baseline_net
+            disparity_px = unwarp_map(net_disp[i], net_warp) * np.float32(ratio / net_warp.sx)
             preds.append(Prediction(
                 image=im, right_view=right_views[i], prob_volume=prob[i], prob_disparity=prob_disp[i],
                 disparity_px=disparity_px.astype(np.float32), pyramid=pyramids[i], camera=cam,
-                depth_m=depth_m, mode=mode, net_size_wh=(w, h), timings_ms={}))
-        t4 = time.perf_counter()
+                depth_m=disparity_to_depth(disparity_px, cam.fx, cam.baseline_m), mode=mode,
+                net_size_wh=vsn_warps[i].frame_wh, net_warp=vsn_warps[i],
+                channel_px=(cam.baseline_m / (canonical_baseline or cam.baseline_m)) / vsn_warps[i].sx,
+                resolved_camera=resolved[i], timings_ms={}))
+        t3 = time.perf_counter()
         n = len(images)
         # an ONNX backend runs both networks as one graph: all of it is under "vsn"
-        timings = {"preprocess": (t1 - t0) * 1e3 / n, "vsn": (t2 - t1) * 1e3 / n,
-                   "smn": (t3 - t2) * 1e3 / n, "postprocess": (t4 - t3) * 1e3 / n,
-                   "total": (t4 - t0) * 1e3 / n}
+        timings = {"preprocess": (t1 - t0) * 1e3 / n, "vsn": (t_vsn - t1) * 1e3 / n,
+                   "smn": (t2 - t_vsn) * 1e3 / n, "postprocess": (t3 - t2) * 1e3 / n}
         for p in preds:
             p.timings_ms = dict(timings)
         return preds
 
     def _run_networks(self, mode: str, left_vsn: torch.Tensor, left_smn: torch.Tensor | None,
-                      right_smn: torch.Tensor | None) -> tuple[dict, dict | None]:
-        """(VSN outputs, SMN outputs or None) of one batch, on the pipeline's backend. The
-        exported graphs have the config's sizes: a grown canonical frame runs in torch."""
+                      right_smn: torch.Tensor | None) -> tuple[dict, dict | None, float]:
+        """(VSN outputs, SMN outputs or None, perf_counter when the VSN finished) of one
+        batch, on the pipeline's backend. The exported graphs have the config's sizes: a
+        grown canonical frame runs in torch."""
         if self.runner is not None and tuple(left_vsn.shape[-2:]) == self.config.vsn_size_wh[::-1]:
-            return self._run_graph(mode, left_vsn, left_smn, right_smn)
+            vsn_out, smn_out = self._run_graph(mode, left_vsn, left_smn, right_smn)
+            return vsn_out, smn_out, time.perf_counter()
         with torch.inference_mode():
             vsn_out = self.model.synthesize(left_vsn)
+            t_vsn = time.perf_counter()
             if mode == "prob_disp":
-                return vsn_out, None
+                return vsn_out, None, t_vsn
             if mode == "svs":
                 right_smn = self.model.upsample(vsn_out["right"])
-            return vsn_out, self.model.match(left_smn, right_smn)
-
-    def _predict_canonical(self, image: np.ndarray, right: np.ndarray | None, camera: Camera | None,
-                           mode: str) -> Prediction:
-        """One frame through the canonical camera (``svs_model.canonical``): warped into the
-        (grown) canonical frame, the networks run there, the disparity mapped back to the
-        image's pixels and to the image's own camera (focal and baseline)."""
-        from svs_model.canonical import (
-            assumed_camera,
-            canonical_camera,
-            canonical_warp,
-            unwarp_map,
-            warp_image,
-        )
-
-        t0 = time.perf_counter()
-        ih, iw = image.shape[:2]
-        if camera is not None and (camera.width, camera.height) != (iw, ih):
-            camera = camera.resized(iw, ih)
-        geo = camera if camera is not None else assumed_camera(iw, ih)
-        canonical = canonical_camera(*self.config.smn_size_wh)
-        warp = canonical_warp(geo, canonical, extend=True)
-        fw, fh = warp.frame_wh
-        s = self.config.smn_scale
-        frame = warp_image(image, warp)
-        right_frame = warp_image(right, warp) if mode == "stereo_gt_right" else None
-        left_vsn = to_tensor([resize_rgb(frame, fw // s, fh // s)], self.device)
-        left_smn = to_tensor([frame], self.device) if mode != "prob_disp" else None
-        right_smn = to_tensor([right_frame], self.device) if right_frame is not None else None
-        t1 = time.perf_counter()
-        vsn_out, smn_out = self._run_networks(mode, left_vsn, left_smn, right_smn)
-        t2 = time.perf_counter()
-        prob = vsn_out["prob"][0].float().cpu().numpy()
-        prob_disp = vsn_out["prob_disparity"][0, 0].float().cpu().numpy()
-        warp_vsn = warp.scaled(1 / s)
-        if smn_out is None:
-            net_disp, net_warp, pyramid = prob_disp, warp_vsn, []
-        else:
-            net_disp, net_warp = smn_out["disparity"][0, 0].float().cpu().numpy(), warp
-            pyramid = [lvl[0, 0].float().cpu().numpy() for lvl in smn_out["pyramid"]]
-        # Frame pixels at the networks' baseline -> the image's pixels at its own baseline:
-        # d = d_frame / sx * B / B_net (mono renders the canonical baseline; stereo on a real
-        # right view already sees the image's).
-        baseline_net = geo.baseline_m if mode == "stereo_gt_right" else canonical.baseline_m
-        disparity_px = unwarp_map(net_disp, net_warp) / net_warp.sx * (geo.baseline_m / baseline_net)
-        if right_frame is not None:
-            right_view = resize_rgb(right_frame, fw // s, fh // s)
-        else:
-            right_view = to_uint8_rgb(vsn_out["right"])[0]
-        depth_m = None if camera is None else disparity_to_depth(disparity_px, camera.fx, camera.baseline_m)
-        t3 = time.perf_counter()
-        return Prediction(image=image, right_view=right_view, prob_volume=prob, prob_disparity=prob_disp,
-                          disparity_px=disparity_px.astype(np.float32), pyramid=pyramid, camera=camera,
-                          depth_m=depth_m, mode=mode, net_size_wh=(fw // s, fh // s), net_warp=warp_vsn,
-                          channel_px=geo.baseline_m / canonical.baseline_m / warp_vsn.sx,
-                          timings_ms={"preprocess": (t1 - t0) * 1e3, "networks": (t2 - t1) * 1e3,
-                                      "postprocess": (t3 - t2) * 1e3, "total": (t3 - t0) * 1e3})
+            return vsn_out, self.model.match(left_smn, right_smn), t_vsn
 
     def _run_graph(self, mode: str, left_vsn: torch.Tensor, left_smn: torch.Tensor | None,
                    right_smn: torch.Tensor | None) -> tuple[dict, dict | None]:

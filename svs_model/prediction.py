@@ -9,7 +9,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from svs_model.camera import Camera
+from svs_model.camera import Camera, ResolvedCamera
+from svs_model.canonical import CanonicalWarp, resize_warp, unwarp_map
 
 MODES = ("svs", "stereo_gt_right", "prob_disp")
 # The trained network parts each mode reads; a checkpoint without them would run freshly
@@ -35,16 +36,19 @@ class Prediction:
             primitive disparity, upsampled and rescaled, in ``prob_disp`` mode).
         pyramid: SMN predictions coarse to fine, each (h_l, w_l) float32 in pixels of the
             SMN input at that level; empty in ``prob_disp`` mode.
-        camera: the camera of the original image, or None.
-        depth_m: (H, W) float32 metres (0 where disparity <= 0) when ``camera`` is known.
+        camera: the camera of the original image (``SVSPipeline`` always sets it: the
+            resolved camera, ``resolved_camera.source`` says from where).
+        depth_m: (H, W) float32 metres (+inf where disparity <= 0) when ``camera`` is set.
         mode: one of ``MODES``.
         net_size_wh: (w, h) of the VSN input; the SMN ran at 2x that.
         timings_ms: wall time per stage.
-        net_warp: canonical presets: the ``svs_model.canonical.CanonicalWarp`` from the
-            image's pixels to the VSN's frame (``right_view``, ``prob_volume`` and
-            ``prob_disparity`` live in that frame); None: the whole image was resized.
-        channel_px: image pixels of disparity per VSN channel (0: the width ratio;
-            ``px_per_channel`` reads it).
+        net_warp: the ``svs_model.canonical.CanonicalWarp`` from the image's pixels to the
+            VSN's frame (``right_view``, ``prob_volume`` and ``prob_disparity`` live in that
+            frame): the canonical camera's frame, or a plain resize for the resized presets
+            (a record built without one gets the resize of the image onto the volume).
+        channel_px: image pixels of disparity (for the image's own baseline) per VSN channel
+            step: the baseline ratio / net_warp.sx (0 given: 1 / net_warp.sx).
+        resolved_camera: the ``ResolvedCamera`` (camera, source, detail) the pipeline used.
     """
 
     image: np.ndarray
@@ -58,14 +62,31 @@ class Prediction:
     mode: str = "svs"
     net_size_wh: tuple[int, int] = (0, 0)
     timings_ms: dict = field(default_factory=dict)
-    net_warp: object | None = None
+    net_warp: CanonicalWarp | None = None
     channel_px: float = 0.0
+    resolved_camera: ResolvedCamera | None = None
+
+    def __post_init__(self) -> None:
+        if self.net_warp is None:
+            h, w = self.image.shape[:2]
+            self.net_warp = resize_warp((w, h), (self.prob_volume.shape[2], self.prob_volume.shape[1]))
+        if not self.channel_px:
+            self.channel_px = 1.0 / self.net_warp.sx
+
+    @property
+    def camera_source(self) -> str:
+        """Where the camera came from: calibration, flags, exif, assumed ("" when not known)."""
+        return "" if self.resolved_camera is None else self.resolved_camera.source
 
     @property
     def px_per_channel(self) -> float:
-        """Disparity in the image's pixels (for its own baseline) of one VSN channel step:
-        the canonical frame's scale and baseline ratio, else the width ratio of the resize."""
-        return self.channel_px or self.image.shape[1] / self.prob_volume.shape[2]
+        """Disparity in the image's pixels (for its own baseline) of one VSN channel step."""
+        return self.channel_px
+
+    def primitive_disparity_px(self) -> np.ndarray:
+        """(H, W) float32 the VSN's primitive disparity ``prob_disparity`` in the image's
+        pixels: unwarped (nearest) like ``disparity_px`` and scaled by ``px_per_channel``."""
+        return unwarp_map(self.prob_disparity.astype(np.float32), self.net_warp) * np.float32(self.channel_px)
 
     def net_pixel(self, x: float, y: float) -> tuple[int, int]:
         """The VSN frame's pixel (column, row) under image pixel (x, y), clipped to the frame."""
@@ -75,11 +96,7 @@ class Prediction:
 
     def net_xy(self, x: float, y: float) -> tuple[float, float]:
         """Image pixel (x, y) -> (x, y) in the VSN's frame (the volume's pixels)."""
-        if self.net_warp is not None:
-            return self.net_warp.sx * x + self.net_warp.tx, self.net_warp.sy * y + self.net_warp.ty
-        h, w = self.image.shape[:2]
-        nw, nh = self.prob_volume.shape[2], self.prob_volume.shape[1]
-        return (x + 0.5) * nw / w - 0.5, (y + 0.5) * nh / h - 0.5
+        return self.net_warp.sx * x + self.net_warp.tx, self.net_warp.sy * y + self.net_warp.ty
 
     @property
     def num_disparities(self) -> int:

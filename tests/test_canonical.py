@@ -3,6 +3,8 @@ canonical pipeline's mapping back to the input's pixels and metres."""
 
 from __future__ import annotations
 
+import time
+
 import numpy as np
 import pytest
 import torch
@@ -118,9 +120,9 @@ def test_pipeline_maps_a_canonical_prediction_to_each_camera(monkeypatch):
         prob[:, 10] = 1.0
         vsn = {"prob": prob, "right": left_vsn, "prob_disparity": torch.full((1, 1, h, w), 10.0)}
         if mode == "prob_disp":
-            return vsn, None
+            return vsn, None, time.perf_counter()
         disp = torch.full((1, 1, 2 * h, 2 * w), d_c)
-        return vsn, {"disparity": disp, "pyramid": [disp]}
+        return vsn, {"disparity": disp, "pyramid": [disp]}, time.perf_counter()
 
     monkeypatch.setattr(pipe, "_run_networks", fake)
     for cam in CAMERAS:

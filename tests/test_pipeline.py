@@ -61,7 +61,7 @@ def test_network_modes_scale_smn_disparity_to_the_original_width(pipe, image, mo
     assert not np.isin(np.round(p.disparity_px, 4), np.round(smn, 4)).mean() > 0.5
     # ... and it is the shared protocol helper's resize
     np.testing.assert_array_equal(p.disparity_px, resize_disparity(smn, W, H))
-    assert p.depth_m is None and p.camera is None
+    assert p.camera_source == "assumed" and p.depth_m is not None  # no camera: the resolver's default
 
 
 def test_stereo_gt_right_reports_the_real_right_view(pipe, image):
