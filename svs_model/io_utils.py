@@ -248,9 +248,45 @@ def check_image_file(path: str | os.PathLike) -> tuple[int, int]:
     return size
 
 
+def exif_orientation(data: bytes) -> int:
+    """The EXIF Orientation tag (1..8) of an encoded image; 1 (upright) when absent or unreadable."""
+    try:
+        import io
+
+        from PIL import Image
+    except ImportError:
+        return 1
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        limit, Image.MAX_IMAGE_PIXELS = Image.MAX_IMAGE_PIXELS, None
+        try:
+            with Image.open(io.BytesIO(data)) as im:
+                value = int(im.getexif().get(0x0112, 1))
+        except Exception:  # noqa: BLE001 - a header PIL cannot parse has no orientation to apply
+            return 1
+        finally:
+            Image.MAX_IMAGE_PIXELS = limit
+    return value if 1 <= value <= 8 else 1
+
+
+def apply_exif_orientation(image: np.ndarray, orientation: int) -> np.ndarray:
+    """(H, W, C) as stored -> as meant to be seen, for EXIF Orientation 1..8 (what Pillow's
+    ``ImageOps.exif_transpose`` does, on the array cv2 decoded)."""
+    transforms = {
+        2: lambda a: a[:, ::-1], 3: lambda a: a[::-1, ::-1], 4: lambda a: a[::-1],
+        5: lambda a: a.swapaxes(0, 1), 6: lambda a: np.rot90(a, -1), 7: lambda a: np.rot90(a, 2).swapaxes(0, 1),
+        8: lambda a: np.rot90(a, 1),
+    }
+    t = transforms.get(orientation)
+    return image if t is None else np.ascontiguousarray(t(image))
+
+
 def read_image_rgb(path: str | os.PathLike) -> np.ndarray:
     """Read an 8- or 16-bit colour image as (H, W, 3) uint8 RGB (greyscale is replicated;
-    16-bit keeps its top 8 bits). Refused: images above ``max_image_pixels()`` (checked from
+    16-bit keeps its top 8 bits), turned upright by its EXIF orientation (a phone's portrait
+    JPEG is stored sideways). Refused: images above ``max_image_pixels()`` (checked from
     the header, before decoding) and float images (e.g. float TIFF: no agreed value range)."""
     path = require_file(path, "image")
     check_image_pixels(path)
@@ -275,7 +311,7 @@ def read_image_rgb(path: str | os.PathLike) -> np.ndarray:
         img = np.repeat(img[:, :, None], 3, axis=2)
     elif img.shape[2] == 4:
         img = img[:, :, :3]
-    return np.ascontiguousarray(img[:, :, ::-1])
+    return apply_exif_orientation(np.ascontiguousarray(img[:, :, ::-1]), exif_orientation(data))
 
 
 def write_image_rgb(path: str | os.PathLike, image_rgb: np.ndarray) -> None:

@@ -14,7 +14,8 @@ from pathlib import Path
 
 import numpy as np
 
-from svs_model.camera import Camera, kitti_default_camera
+from svs_model.camera import Camera, ResolvedCamera, exif_focal_35mm
+from svs_model.camera import resolve_camera as resolve_any_camera
 from svs_model.errors import SVSError
 from svs_model.geometry import depth_to_disparity, disparity_to_depth, resize_disparity
 from svs_model.io_utils import (
@@ -72,7 +73,9 @@ class CameraSpec:
 @dataclass
 class Frame:
     """One loaded frame. image/right: (H, W, 3) uint8; gt_disparity_px/gt_valid: (H, W);
-    gt_depth_m: (H, W) metres, 0 = none, when the GT has its own depth (rendered scenes)."""
+    gt_depth_m: (H, W) metres, 0 = none, when the GT has its own depth (rendered scenes);
+    resolved_camera: ``camera`` with its source (``svs_model.camera.resolve_camera``; None:
+    a camera given as such, which counts as a calibration)."""
 
     name: str
     image: np.ndarray
@@ -81,6 +84,12 @@ class Frame:
     gt_disparity_px: np.ndarray | None = None
     gt_valid: np.ndarray | None = None
     gt_depth_m: np.ndarray | None = None
+    resolved_camera: ResolvedCamera | None = None
+
+    @property
+    def camera_resolution(self) -> ResolvedCamera:
+        """``resolved_camera``, or ``camera`` labelled as a calibration."""
+        return self.resolved_camera or ResolvedCamera(self.camera, "calibration", "camera given with the frame")
 
 
 @dataclass
@@ -133,10 +142,8 @@ class FrameResult:
     def native_width(self, method: str) -> int | None:
         """Columns of the network output ``method``'s disparity was upsampled (nearest)
         from; None for full-resolution maps (SGBM, GT)."""
-        pred = self.prediction
-        w_vsn = pred.net_size_wh[0] or pred.prob_volume.shape[2]
-        if pred.net_warp is not None:  # canonical frame: the image's width seen at its scale
-            w_vsn = max(1, round(self.frame.image.shape[1] * pred.net_warp.sx))
+        pred = self.prediction  # the image's width seen at the VSN frame's scale
+        w_vsn = max(1, round(self.frame.image.shape[1] * pred.net_warp.sx))
         if method == PRIMITIVE:
             return w_vsn
         if method in (SVS, STEREO):
@@ -210,31 +217,36 @@ def discover_frames(inputs: Path, right: Path | None = None, gt: Path | None = N
 
 # ---------------------------------------------------------------- camera
 
-_NOTICED: set[tuple[int, int]] = set()
+_NOTICED: set[str] = set()
 
 
-def _default_notice(width: int, height: int) -> None:
-    if (width, height) not in _NOTICED:
-        _NOTICED.add((width, height))
-        print(f"note: no --calib or --fx/--baseline: using KITTI's intrinsics scaled to "
-              f"{width}x{height} (depth in metres assumes a KITTI-like camera)", file=sys.stderr)
+def _default_notice(resolved: ResolvedCamera) -> None:
+    line = resolved.summary()
+    if line not in _NOTICED:
+        _NOTICED.add(line)
+        print(f"note: {line}" + (" (depth in metres assumes a KITTI-like camera; give --calib or "
+                                  "--fx/--baseline)" if resolved.assumed else ""), file=sys.stderr)
+
+
+def resolve_frame_camera(spec: CameraSpec, width: int, height: int, auto_calib: Path | None = None,
+                         exif_focal_35mm_mm: float | None = None,
+                         notice: Callable[[ResolvedCamera], None] | None = _default_notice) -> ResolvedCamera:
+    """The camera of a ``width`` x ``height`` frame (``svs_model.camera.resolve_camera``):
+    --calib, else --fx.. , else a calibration found beside the input (KITTI drives), else
+    the photo's EXIF focal length, else the documented default; ``notice`` hears of every
+    camera not from a file (once per camera)."""
+    calib = spec.calib if spec.calib is not None or spec.explicit else auto_calib
+    resolved = resolve_any_camera(width, height, calib=calib, fx=spec.fx, fy=spec.fy, cx=spec.cx,
+                                  cy=spec.cy, baseline_m=spec.baseline_m, exif_focal_35mm=exif_focal_35mm_mm)
+    if notice is not None and resolved.source in ("exif", "assumed"):
+        notice(resolved)
+    return resolved
 
 
 def resolve_camera(spec: CameraSpec, width: int, height: int, auto_calib: Path | None = None,
-                   notice: Callable[[int, int], None] = _default_notice) -> Camera:
-    """Camera for a ``width`` x ``height`` image: --calib, else --fx.. (fy = fx and the
-    image centre by default; --fx and --baseline required), else a calibration found beside
-    the input (KITTI drives), else KITTI's intrinsics scaled to the image with a notice."""
-    from svs_model.data.calib import camera_from_calib, camera_from_options
-
-    camera = camera_from_options(width, height, spec.calib, spec.fx, spec.fy, spec.cx, spec.cy,
-                                 spec.baseline_m)
-    if camera is not None:
-        return camera
-    if auto_calib is not None:
-        return camera_from_calib(auto_calib, width, height)
-    notice(width, height)
-    return kitti_default_camera(width, height)
+                   notice: Callable[[ResolvedCamera], None] | None = _default_notice) -> Camera:
+    """The Camera of ``resolve_frame_camera`` (the old entry point of the explorer's uploads)."""
+    return resolve_frame_camera(spec, width, height, auto_calib, notice=notice).camera
 
 
 # ---------------------------------------------------------------- loading
@@ -274,23 +286,23 @@ def read_gt(path: Path, camera: Camera, width: int, height: int) -> tuple[np.nda
 
 
 def load_frame(source: FrameSource, camera_spec: CameraSpec) -> Frame:
-    """Read one frame's images and GT; the right view is resized to the left's size."""
-    import cv2
-
+    """Read one frame's images, camera and GT. A right view of another size than the left is
+    refused (as ``svs predict`` does): resizing it would change the disparities it gives."""
     from svs_model.pipeline import check_image
 
     image = check_image(read_image_rgb(source.left), str(source.left))  # names the file
     h, w = image.shape[:2]
-    camera = resolve_camera(camera_spec, w, h, source.calib)
+    resolved = resolve_frame_camera(camera_spec, w, h, source.calib, exif_focal_35mm(source.left))
     right = None
     if source.right is not None:
-        right = read_image_rgb(source.right)
+        right = check_image(read_image_rgb(source.right), str(source.right))
         if right.shape[:2] != (h, w):
-            right = cv2.resize(right, (w, h), interpolation=cv2.INTER_AREA)
+            raise SVSError(f"{source.right}: right view is {right.shape[1]}x{right.shape[0]}, the left "
+                           f"{source.left} is {w}x{h}: give a rectified pair of one size")
     gt = valid = None
     if source.gt is not None:
-        gt, valid = read_gt(source.gt, camera, w, h)
-    return Frame(source.name, image, camera, right, gt, valid)
+        gt, valid = read_gt(source.gt, resolved.camera, w, h)
+    return Frame(source.name, image, resolved.camera, right, gt, valid, resolved_camera=resolved)
 
 
 # ---------------------------------------------------------------- running the methods
@@ -332,14 +344,13 @@ def compute_methods(pipeline, frame: Frame, with_stereo: bool = True) -> FrameRe
     SVS and its primitive disparity always; stereo on the real right view and OpenCV SGBM
     when the frame has a right view (``with_stereo``); the ground truth when given.
     """
-    h, w = frame.image.shape[:2]
-    pred = pipeline.predict(frame.image, camera=frame.camera, mode="svs")
+    camera = frame.camera_resolution
+    pred = pipeline.predict(frame.image, camera=camera, mode="svs")
     res = FrameResult(frame, pred)
     res.disparities[SVS] = pred.disparity_px.astype(np.float32)
-    res.disparities[PRIMITIVE] = resize_disparity(pred.prob_disparity, w, h)
+    res.disparities[PRIMITIVE] = pred.primitive_disparity_px()
     if frame.right is not None and with_stereo:
-        stereo = pipeline.predict(frame.image, right=frame.right, camera=frame.camera,
-                                  mode="stereo_gt_right")
+        stereo = pipeline.predict(frame.image, right=frame.right, camera=camera, mode="stereo_gt_right")
         res.disparities[STEREO] = stereo.disparity_px.astype(np.float32)
         sgbm = sgbm_disparity(frame.image, frame.right)
         if sgbm is not None:

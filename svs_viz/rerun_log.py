@@ -11,6 +11,8 @@ Entity layout (all under the recording root):
     world                                         rr.ViewCoordinates.RDF (OpenCV camera frame)
     world/camera                                  rr.Transform3D (the camera at the origin)
     world/camera/image                            rr.Pinhole + rr.Image (the frustum)
+    world/camera/source                           rr.TextDocument: where the camera came from
+                                                  (calibration / flags / exif / assumed) and its numbers
     world/points                                  rr.Points3D capped at the depth cap
 """
 
@@ -173,6 +175,7 @@ def log_frame(rec, index: int, result: FrameResult, settings: LogSettings) -> No
             rec.log("metrics/table", rr.TextDocument(metrics_markdown(metrics),
                                                      media_type=rr.MediaType.MARKDOWN))
     rec.log("world/camera/image", _pinhole(frame.camera), rr.Image(frame.image))
+    rec.log("world/camera/source", rr.TextDocument(frame.camera_resolution.summary()))
     pts, cols, _ = point_cloud(depth, frame.camera, frame.image, depth_cap_m=settings.depth_cap_m,
                                stride=settings.point_stride)
     rec.log("world/points", rr.Points3D(pts, colors=cols, radii=rr.Radius.ui_points(1.5)))

@@ -52,6 +52,7 @@ class FakePipeline:
 
     def predict(self, image_rgb_uint8, right=None, camera=None, mode="svs") -> Prediction:
         self.calls[mode] = self.calls.get(mode, 0) + 1
+        camera = getattr(camera, "camera", camera)  # a ResolvedCamera, as SVSPipeline takes it
         if camera is not None and (camera.width, camera.height) != image_rgb_uint8.shape[1::-1]:
             camera = camera.resized(image_rgb_uint8.shape[1], image_rgb_uint8.shape[0])
         return fake_prediction(image_rgb_uint8, camera, self.net_wh, self.num_disparities, mode)

@@ -13,6 +13,7 @@ from svs_model.camera.pinhole import (
     KITTI_FY,
     KITTI_SIZE_WH,
     OPTION_NAMES,
+    PRINCIPAL_POINT_LIMIT_PX,
     PRINCIPAL_POINT_MARGIN,
     Camera,
     check_camera,
@@ -32,6 +33,7 @@ from svs_model.camera.resolve import (
 
 __all__ = ["BASELINE_RANGE_M", "CAMERA_SOURCES", "FOCAL_BASELINE_RANGE", "FOCAL_RANGE_PX", "KITTI_BASELINE_M",
            "KITTI_CAMERA_HEIGHT_M", "KITTI_CX", "KITTI_CY", "KITTI_FX", "KITTI_FY", "KITTI_SIZE_WH",
-           "OPTION_NAMES", "PRINCIPAL_POINT_MARGIN", "Camera", "CameraSource", "ResolvedCamera",
+           "OPTION_NAMES", "PRINCIPAL_POINT_LIMIT_PX",
+           "PRINCIPAL_POINT_MARGIN", "Camera", "CameraSource", "ResolvedCamera",
            "assumed_camera", "check_camera", "exif_camera", "exif_focal_35mm", "intrinsics_path",
            "kitti_default_camera", "resolve_camera", "write_intrinsics_json"]

@@ -30,6 +30,7 @@ FOCAL_BASELINE_RANGE = (1e-2, 1e7)  # px m: the depth in metres at a disparity o
 # this many image widths / heights outside the image. --cx 1e300 made the canonical warp's
 # shift overflow into NaN disparity.
 PRINCIPAL_POINT_MARGIN = 4.0
+PRINCIPAL_POINT_LIMIT_PX = 1e7  # without the image size: no image is 2e6 px wide
 OPTION_NAMES = {"fx": "--fx", "fy": "--fy", "cx": "--cx", "cy": "--cy", "baseline_m": "--baseline"}
 
 
@@ -138,6 +139,9 @@ def check_camera(fx: float, baseline_m: float, fy: float | None = None, cx: floa
         v = _number(value, names.get(key, key), where)
         if not math.isfinite(v):
             raise SVSError(f"{where}{names.get(key, key)} must be finite, got {value}")
+        if size is None and abs(v) > PRINCIPAL_POINT_LIMIT_PX:
+            raise SVSError(f"{where}{names.get(key, key)} {v:g} px is not a plausible principal point "
+                           f"(expected at most {PRINCIPAL_POINT_LIMIT_PX:g} px from the image's corner)")
         if size is not None and not -PRINCIPAL_POINT_MARGIN * size <= v <= (1 + PRINCIPAL_POINT_MARGIN) * size:
             lo, hi = -PRINCIPAL_POINT_MARGIN * size, (1 + PRINCIPAL_POINT_MARGIN) * size
             raise SVSError(f"{where}{names.get(key, key)} {v:g} px is not a plausible principal point "

@@ -38,7 +38,7 @@ CAMERA_SOURCES: tuple[CameraSource, ...] = ("calibration", "flags", "exif", "ass
 FULL_FRAME_DIAGONAL_MM = math.hypot(36.0, 24.0)
 # EXIF focal lengths outside this are not a lens (0 means "unknown" in EXIF).
 EXIF_FOCAL_35MM_RANGE = (4.0, 2000.0)
-ASSUMED_DETAIL = "KITTI horizontal field of view, square pixels, KITTI baseline 0.533 m"
+ASSUMED_DETAIL = "KITTI's field of view across the width, square pixels, KITTI's baseline 0.533 m"
 
 
 @dataclass(frozen=True)

@@ -28,25 +28,26 @@ from svs_model.errors import SVSError
 MODE_HELP = "svs (synthesise the right view) | stereo_gt_right (match the real --right) | prob_disp (VSN only)"
 
 
-def camera_for(image_wh: tuple[int, int], calib: Path | None, intrinsics: list[float | None]):
-    """(camera, note): from --calib, from --fx/--fy/--cx/--cy/--baseline, else KITTI's field
-    of view (``svs_model.canonical.assumed_camera``)."""
-    from svs_model.canonical import assumed_camera
-    from svs_model.data.calib import camera_from_options
+def camera_for(image_wh: tuple[int, int], calib: Path | None, intrinsics: list[float | None],
+               exif_focal_35mm: float | None = None):
+    """(ResolvedCamera, note): ``svs_model.camera.resolve_camera`` (--calib > --fx/--fy/--cx/
+    --cy/--baseline > the photo's EXIF focal > KITTI's field of view); the note is its
+    summary line when the camera was not given (EXIF or assumed), else None."""
+    from svs_model.camera import resolve_camera
 
-    width, height = image_wh
-    camera = camera_from_options(width, height, calib, *intrinsics)
-    if camera is not None:
-        return camera, None
-    camera = assumed_camera(width, height)
-    note = (f"no calibration given: depth assumes KITTI's field of view (fx {camera.fx:.1f} px at "
-            f"{width}x{height}, square pixels) and baseline 0.533 m")
-    return camera, note
+    fx, fy, cx, cy, baseline = intrinsics
+    resolved = resolve_camera(*image_wh, calib=calib, fx=fx, fy=fy, cx=cx, cy=cy, baseline_m=baseline,
+                              exif_focal_35mm=exif_focal_35mm)
+    note = None
+    if resolved.source in ("exif", "assumed"):
+        note = resolved.summary() + (" (give --calib or --fx/--baseline for metric depth)" if resolved.assumed
+                                     else "")
+    return resolved, note
 
 
 # the suffixes write_outputs adds to a stem (the longest one bounds the path length)
 OUTPUT_SUFFIXES = ("_disparity.npy", "_disparity.png", "_right_view.png", "_prob_volume.npy",
-                   "_prob_disparity.npy", "_depth.npy")
+                   "_prob_disparity.npy", "_depth.npy", "_intrinsics.json")
 # the staging folder of a frame inside --out: ".<stem>.XXXXXXXX.tmp/"
 STAGING_EXTRA = 15
 
@@ -62,6 +63,7 @@ def write_outputs(out_dir: Path, stem: str, pred) -> list[Path]:
 
     import numpy as np
 
+    from svs_model.camera import write_intrinsics_json
     from svs_model.colormaps import colorize_disparity
     from svs_model.io_utils import WriteError, save_npy, write_error_reason, write_image_rgb
 
@@ -74,6 +76,8 @@ def write_outputs(out_dir: Path, stem: str, pred) -> list[Path]:
     }
     if pred.depth_m is not None:
         arrays["_depth.npy"] = pred.depth_m.astype(np.float32)
+    if getattr(pred, "resolved_camera", None) is not None:  # the camera the depth used, and its source
+        arrays["_intrinsics.json"] = pred.resolved_camera
     try:
         out_dir.mkdir(parents=True, exist_ok=True)
         staging = Path(tempfile.mkdtemp(prefix=f".{stem}.", suffix=".tmp", dir=out_dir))
@@ -82,7 +86,9 @@ def write_outputs(out_dir: Path, stem: str, pred) -> list[Path]:
     done: list[Path] = []
     try:
         for suffix, array in arrays.items():
-            (write_image_rgb if suffix.endswith(".png") else save_npy)(staging / f"{stem}{suffix}", array)
+            writer = (write_image_rgb if suffix.endswith(".png") else write_intrinsics_json
+                      if suffix.endswith(".json") else save_npy)
+            writer(staging / f"{stem}{suffix}", array)
         for suffix in arrays:
             os.replace(staging / f"{stem}{suffix}", out_dir / f"{stem}{suffix}")
             done.append(out_dir / f"{stem}{suffix}")
@@ -116,7 +122,8 @@ def predict(
     """Predict disparity (px, original resolution) and metric depth for each image.
 
     Writes <stem>_disparity.npy/.png, <stem>_depth.npy, <stem>_right_view.png,
-    <stem>_prob_volume.npy (float16, D x h x w) and <stem>_prob_disparity.npy to --out.
+    <stem>_prob_volume.npy (float16, D x h x w), <stem>_prob_disparity.npy and
+    <stem>_intrinsics.json (the camera and where it came from) to --out.
     """
     import os
 
@@ -149,24 +156,38 @@ def predict(
     lefts = [read_image_rgb(p) for p in images]
     right_images = [read_image_rgb(p) for p in rights]
     intrinsics = [fx, fy, cx, cy, baseline]
-    cameras = [camera_for((left.shape[1], left.shape[0]), calib, intrinsics) for left in lefts]
+    from svs_model.camera import exif_focal_35mm
+
+    cameras = []
+    for p, left in zip(images, lefts, strict=True):
+        try:
+            cameras.append(camera_for((left.shape[1], left.shape[0]), calib, intrinsics, exif_focal_35mm(p)))
+        except SVSError as e:
+            raise SVSError(f"{p}: {e}") from None
     from svs_model.pipeline import check_image, load_pipeline, require_parts
 
     for p, im in zip([*images, *rights], [*lefts, *right_images], strict=True):
         check_image(im, str(p))  # names the file, not the batch position
-    require_parts(mode, checkpoint, option="--mode")
-    pipe = load_pipeline(checkpoint, preset=None, device=device, precision=precision, backend=backend,
-                         onnx_path=onnx)
-    noted = False
     for i, (path, left) in enumerate(zip(images, lefts, strict=True)):
-        cam, note = cameras[i]
-        if note and not noted:
-            typer.echo(note)
-            noted = True
         r = right_images[i] if right_images else None
         if r is not None and r.shape != left.shape:
             raise SVSError(f"{rights[i]}: right view is {r.shape[1]}x{r.shape[0]}, "
                            f"left {path} is {left.shape[1]}x{left.shape[0]}")
+    require_parts(mode, checkpoint, option="--mode")
+    pipe = load_pipeline(checkpoint, preset=None, device=device, precision=precision, backend=backend,
+                         onnx_path=onnx)
+    for path, (cam, _) in zip(images, cameras, strict=True):  # every camera before any output
+        try:
+            pipe.network_warp(cam.camera)
+        except SVSError as e:
+            raise SVSError(f"{path}: {e}") from None
+    noted: set[str] = set()
+    for i, (path, left) in enumerate(zip(images, lefts, strict=True)):
+        cam, note = cameras[i]
+        if note and note not in noted:
+            typer.echo(note)
+            noted.add(note)
+        r = right_images[i] if right_images else None
         pred = pipe.predict(left, right=r, camera=cam, mode=mode)
         try:
             write_outputs(out, path.stem, pred)
@@ -174,5 +195,5 @@ def predict(
             done = f"; the outputs of the {i} image(s) before it are complete" if i else ""
             raise SVSError(f"{e}{done}") from None
         d = pred.disparity_px
-        typer.echo(f"{path.name}: disparity {d.min():.1f}..{d.max():.1f} px, "
-                   f"{pred.timings_ms['total']:.0f} ms -> {out / path.stem}_*")
+        typer.echo(f"{path.name}: disparity {d.min():.1f}..{d.max():.1f} px, camera {cam.source} "
+                   f"(fx {cam.camera.fx:.1f} px), {pred.timings_ms['total']:.0f} ms -> {out / path.stem}_*")

@@ -244,22 +244,29 @@ def export(
     _check_common(depth_cap, fx, fy, cx, cy, baseline, backend=backend, precision=precision, device=device,
                   calib=calib)
     options.check_writable_file(out, "--out")
+    from svs_model.camera import intrinsics_path, write_intrinsics_json
+
+    options.check_writable_file(intrinsics_path(out), "--out")
     # refuses a checkpoint without svs parts first
     pipeline = open_pipeline(checkpoint, backend, precision, device)
     frame = load_frame(FrameSource(image), _camera_spec(calib, fx, fy, cx, cy, baseline))
     result = compute_methods(pipeline, frame, with_stereo=False)
+    camera_line = f"; {frame.camera_resolution.summary()}; intrinsics in {intrinsics_path(out)}"
     keep = result.keep(SVS, edge_threshold)   # finite depth (never +inf / the sky), no flying pixels
     if out.suffix.lower() == ".glb":
         mesh = depth_mesh(result.depth_m(SVS), frame.camera, frame.image, result.disparities[SVS],
                           keep, depth_cap, edge_threshold, result.native_width(SVS))
         write_mesh(out, mesh)
+        write_intrinsics_json(intrinsics_path(out), frame.camera_resolution)
         typer.echo(f"wrote {out}: {len(mesh.vertices)} vertices, {len(mesh)} triangles (metres, "
-                   f"glTF axes: x right, y up, camera looking down -z; cap {depth_cap:g} m)")
+                   f"glTF axes: x right, y up, camera looking down -z; cap {depth_cap:g} m){camera_line}")
         return
     cloud = make_cloud(result.depth_m(SVS), frame.camera, frame.image, depth_cap, colour, keep=keep)
     cloud = voxel_downsample(cloud, voxel)
     write_cloud(out, cloud)
-    typer.echo(f"wrote {out}: {len(cloud)} points (metres, OpenCV camera frame, cap {depth_cap:g} m)")
+    write_intrinsics_json(intrinsics_path(out), frame.camera_resolution)
+    typer.echo(f"wrote {out}: {len(cloud)} points (metres, OpenCV camera frame, cap {depth_cap:g} m)"
+               f"{camera_line}")
 
 
 def demo(

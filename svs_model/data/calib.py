@@ -170,14 +170,53 @@ def read_middlebury_calib(calib_txt: str | os.PathLike) -> dict:
     return out
 
 
+# A rectified pair: both projections K [I | t] with one K (no rotation, no skew), the two
+# centres apart along x only. KITTI's own files offset the cameras by 3 mm vertically
+# (0.5 % of the baseline) and share K to all printed digits.
+RECTIFIED_K_RTOL = 1e-4
+RECTIFIED_OFFSET_SHARE = 0.05  # vertical / depth offset of the two centres, as a share of the baseline
+
+
+def check_rectified(calib: dict) -> None:
+    """SVSError unless P_rect_02 / P_rect_03 describe a rectified pair (``RECTIFIED_*``) and
+    R_rect_00, when present, is a rotation (KITTI raw's is not the identity: it rectifies
+    camera 0's frame, which the Velodyne projection uses)."""
+    p2, p3 = calib["P_rect_02"], calib["P_rect_03"]
+    for name, p in (("P_rect_02", p2), ("P_rect_03", p3)):
+        k = p[:, :3]
+        if not (np.allclose(k[2], [0, 0, 1], atol=RECTIFIED_K_RTOL) and abs(k[1, 0]) <= RECTIFIED_K_RTOL * k[0, 0]
+                and abs(k[0, 1]) <= RECTIFIED_K_RTOL * k[0, 0]):
+            raise SVSError(f"calibration {name}: not a rectified projection K [I | t] (its left 3x3 block "
+                           f"{np.array2string(k, precision=4)} holds a rotation or skew): rectify the pair first")
+    if not np.allclose(p2[:, :3], p3[:, :3], rtol=RECTIFIED_K_RTOL, atol=RECTIFIED_K_RTOL):
+        raise SVSError("calibration P_rect_02 / P_rect_03: the two views have different intrinsics; "
+                       "not a rectified pair")
+    fx, fy = p2[0, 0], p2[1, 1]
+    c2 = np.linalg.solve(p2[:, :3], p2[:, 3])  # K t: the centre offsets in metres (camera frame)
+    c3 = np.linalg.solve(p3[:, :3], p3[:, 3])
+    baseline = abs(c3[0] - c2[0])
+    off_y, off_z = abs(c3[1] - c2[1]), abs(c3[2] - c2[2])
+    if baseline > 0 and max(off_y, off_z) > RECTIFIED_OFFSET_SHARE * baseline:
+        raise SVSError(f"calibration P_rect_02 / P_rect_03: the cameras are offset {off_y:.3g} m vertically "
+                       f"and {off_z:.3g} m in depth for a {baseline:.3g} m baseline (at most "
+                       f"{100 * RECTIFIED_OFFSET_SHARE:g} %): not a rectified pair (fx {fx:g}, fy {fy:g})")
+    r = calib.get("R_rect_00")
+    if r is not None:
+        r3 = np.asarray(r, np.float64)[:3, :3]
+        if not (np.isfinite(r3).all() and np.allclose(r3 @ r3.T, np.eye(3), atol=1e-3)
+                and np.linalg.det(r3) > 0):
+            raise SVSError("calibration R_rect_00: not a rotation matrix (R R^T != I or det <= 0)")
+
+
 def kitti_focal_baseline(calib: dict) -> tuple[float, float]:
     """focal = P_rect_02[0, 0]; baseline = b3 - b2 with b_i = P_rect_0i[0, 3] / -P_rect_0i[0, 0]
-    (paper Sec. 4.1)."""
+    (paper Sec. 4.1). SVSError for an unrectified pair (``check_rectified``)."""
     p2, p3 = calib["P_rect_02"], calib["P_rect_03"]
     for name, p in (("P_rect_02", p2), ("P_rect_03", p3)):
         if not (np.isfinite(p).all() and p[0, 0] > 0):
             raise SVSError(f"calibration {name}: focal length must be finite and positive, "
                            f"got {p[0, 0]:g}" + ("" if np.isfinite(p).all() else " (NaN/inf entries)"))
+    check_rectified(calib)
     b2 = p2[0, 3] / -p2[0, 0]
     b3 = p3[0, 3] / -p3[0, 0]
     return float(p2[0, 0]), float(b3 - b2)
@@ -220,8 +259,10 @@ def read_camera_json(path: str | os.PathLike) -> Camera:
         d = json.loads(path.read_text(encoding="utf-8"))
     except FileNotFoundError:
         raise SVSError(f"{path}: camera file not found") from None
+    except RecursionError:  # json's parser recurses per bracket: 100k nested brackets
+        raise SVSError(f"{path}: cannot parse camera JSON (nested too deeply)") from None
     except (OSError, ValueError) as e:
-        raise SVSError(f"{path}: cannot parse camera JSON ({e})") from None
+        raise SVSError(f"{path}: cannot parse camera JSON ({str(e)[:200]})") from None
     keys = ("fx", "fy", "cx", "cy", "baseline_m", "width", "height")
     if not isinstance(d, dict):
         raise SVSError(f"{path}: camera JSON must be an object with keys {', '.join(keys)}")
@@ -230,6 +271,8 @@ def read_camera_json(path: str | os.PathLike) -> Camera:
             raise SVSError(f"{path}: calibration key {k!r} is missing")
         if not isinstance(d[k], (int, float)) or isinstance(d[k], bool):
             raise SVSError(f"{path}: calibration key {k!r} is not a number")
+        if isinstance(d[k], int) and abs(d[k]) > 10**15:  # float() of a 400-digit integer overflows
+            raise SVSError(f"{path}: calibration key {k!r} is not a plausible number ({len(str(d[k]))} digits)")
     return Camera(fx=float(d["fx"]), fy=float(d["fy"]), cx=float(d["cx"]), cy=float(d["cy"]),
                   baseline_m=float(d["baseline_m"]), width=int(d["width"]), height=int(d["height"]))
 
