@@ -25,11 +25,27 @@ def colorize_disparity(disp_px: np.ndarray, max_disp: float | None = None) -> np
     Returns:
         (H, W, 3) uint8 RGB.
     """
-    d = np.nan_to_num(np.asarray(disp_px, np.float64), nan=-1.0, posinf=-1.0, neginf=-1.0)
-    if d.ndim != 2:
-        raise SVSError(f"colorize_disparity: expected (H, W), got {d.shape}")
+    disp_px = np.asarray(disp_px)
+    if disp_px.ndim != 2:
+        raise SVSError(f"colorize_disparity: expected (H, W), got {disp_px.shape}")
     if max_disp is None or max_disp <= 1.0:
-        max_disp = max(float(d.max()) if d.size else 0.0, 1.0)
+        finite = disp_px[np.isfinite(disp_px)] if disp_px.size else disp_px
+        max_disp = max(float(finite.max()) if finite.size else 0.0, 1.0)
+    # ~100 bytes of float64 temporaries per pixel: blocks of rows bound the memory (a 49 MP
+    # photo's colours took 5 GB in one piece)
+    rows = max(1, COLOUR_BLOCK_PIXELS // max(1, disp_px.shape[1]))
+    out = np.empty((*disp_px.shape, 3), np.uint8)
+    for top in range(0, disp_px.shape[0], rows):
+        out[top:top + rows] = _kitti_colours(disp_px[top:top + rows], max_disp)
+    return out
+
+
+COLOUR_BLOCK_PIXELS = 1 << 20
+
+
+def _kitti_colours(disp_px: np.ndarray, max_disp: float) -> np.ndarray:
+    """``colorize_disparity`` of one block of rows, for a given ``max_disp``."""
+    d = np.nan_to_num(np.asarray(disp_px, np.float64), nan=-1.0, posinf=-1.0, neginf=-1.0)
     knots = KITTI_DISP_MAP
     total = knots[:, 3].sum()
     weights = total / knots[:7, 3]

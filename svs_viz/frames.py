@@ -292,13 +292,13 @@ def load_frame(source: FrameSource, camera_spec: CameraSpec) -> Frame:
 
     image = check_image(read_image_rgb(source.left), str(source.left))  # names the file
     h, w = image.shape[:2]
-    resolved = resolve_frame_camera(camera_spec, w, h, source.calib, exif_focal_35mm(source.left))
     right = None
     if source.right is not None:
         right = check_image(read_image_rgb(source.right), str(source.right))
         if right.shape[:2] != (h, w):
             raise SVSError(f"{source.right}: right view is {right.shape[1]}x{right.shape[0]}, the left "
                            f"{source.left} is {w}x{h}: give a rectified pair of one size")
+    resolved = resolve_frame_camera(camera_spec, w, h, source.calib, exif_focal_35mm(source.left))
     gt = valid = None
     if source.gt is not None:
         gt, valid = read_gt(source.gt, resolved.camera, w, h)
