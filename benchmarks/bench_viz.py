@@ -83,7 +83,7 @@ def main() -> None:
 
     import socket
 
-    from svs_viz.viser_app import Explorer, start_server
+    from svs_viz.explorer import Explorer, start_server
 
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
@@ -132,7 +132,7 @@ def bench_upload() -> None:
 
     import cv2
 
-    from svs_viz.viser_app import Explorer, start_server
+    from svs_viz.explorer import Explorer, start_server
 
     try:
         import torch

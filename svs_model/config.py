@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, fields
 
 from svs_model.errors import SVSError
 
@@ -104,15 +104,47 @@ class SVSConfig:
 
     @classmethod
     def from_dict(cls, d: dict) -> SVSConfig:
-        def tup(x: dict) -> dict:
-            return {k: tuple(v) if isinstance(v, list) else v for k, v in x.items()}
+        """The config a checkpoint's ``config.json`` holds. Every field must be there, except
+        those added after the first checkpoints were saved (``LEGACY_FIELDS``), which read as
+        the value those checkpoints were trained with: never today's dataclass default, so
+        changing a default cannot change a saved model."""
+        def part(block, dc, name: str) -> dict:
+            if not isinstance(block, dict):
+                raise SVSError(f"model config is malformed ({name or 'config'} must be an object)")
+            legacy = LEGACY_FIELDS[name]
+            skip = ("preset", "vsn", "smn") if not name else ()
+            values = {}
+            for f in fields(dc):
+                if f.name in skip:
+                    continue
+                if f.name in block:
+                    v = block[f.name]
+                    values[f.name] = tuple(v) if isinstance(v, list) else v
+                elif f.name in legacy:
+                    values[f.name] = legacy[f.name]
+                else:
+                    raise SVSError(f"model config is malformed (it lacks {name + '.' if name else ''}{f.name})")
+            return values
 
         try:
-            return cls(preset=d["preset"], vsn=VSNConfig(**tup(d["vsn"])),
-                       smn=SMNConfig(**tup(d["smn"])), smn_scale=int(d.get("smn_scale", 2)),
-                       canonical=bool(d.get("canonical", False)))
+            if not isinstance(d, dict):
+                raise SVSError("model config is malformed (not an object)")
+            top = part(d, cls, "")
+            return cls(preset=d["preset"], vsn=VSNConfig(**part(d["vsn"], VSNConfig, "vsn")),
+                       smn=SMNConfig(**part(d["smn"], SMNConfig, "smn")),
+                       smn_scale=int(top["smn_scale"]), canonical=bool(top["canonical"]))
         except (KeyError, TypeError) as e:
             raise SVSError(f"model config is malformed ({e})") from None
+
+
+# The fields added after the first checkpoints were saved, and the value each meant for a
+# config.json written before it existed (what those checkpoints were trained with). A field
+# added later goes here with its "before" value, so old checkpoints keep loading unchanged.
+LEGACY_FIELDS: dict[str, dict[str, object]] = {
+    "": {"smn_scale": 2, "canonical": False},
+    "vsn": {"encoder": "vgg", "deconv_bias": False},
+    "smn": {"corr_activation": True, "iconv_activation": True, "upsample_raw": False},
+}
 
 
 _TINY_VSN = VSNConfig(width=320, height=96, num_disparities=33, vgg_channels=(8, 16, 32, 48, 64),

@@ -32,13 +32,15 @@ from svs_model.checkpoint import (
 from svs_model.config import DEFAULT_CHECKPOINT, SYNTH_CHECKPOINT, SVSConfig, get_preset
 from svs_model.errors import SVSError
 from svs_model.geometry import disparity_to_depth, resize_disparity, resize_rgb
+from svs_model.modes import MODE_PARTS, MODES
 from svs_model.networks.layers import cast_network
 from svs_model.networks.svsnet import SVSNet
-from svs_model.prediction import MODE_PARTS, MODES, Prediction
-from svs_model.runtime import BACKENDS
+from svs_model.prediction import Prediction
+from svs_model.runtime import PRECISIONS as PRECISION_NAMES
+from svs_model.runtime import check_backend_precision
 
 MIN_SIZE_PX = 32
-PRECISIONS = {"fp32": torch.float32, "bf16": torch.bfloat16}
+PRECISIONS = dict(zip(PRECISION_NAMES, (torch.float32, torch.bfloat16), strict=True))
 
 
 def check_image(image: np.ndarray, name: str = "image") -> np.ndarray:
@@ -97,10 +99,7 @@ class SVSPipeline:
     onnx_path: str | None = None
 
     def __post_init__(self) -> None:
-        if self.precision not in PRECISIONS:
-            raise SVSError(f"precision must be one of {', '.join(PRECISIONS)}, got {self.precision!r}")
-        if self.backend not in BACKENDS:
-            raise SVSError(f"backend must be one of {', '.join(BACKENDS)}, got {self.backend!r}")
+        check_backend_precision(self.backend, self.precision, cli=False)
         self.runner = None
         if self.backend != "torch":
             from svs_model.runtime.backends import OnnxRunner
@@ -347,10 +346,7 @@ def load_pipeline(checkpoint_dir: str | None = None, preset: str | None = None, 
     backend: ``"torch"`` (default), ``"onnxruntime"`` or ``"openvino"``; onnx_path: an
         exported file for those (default: export into the cache; see SVSPipeline).
     """
-    if precision not in PRECISIONS:
-        raise SVSError(f"precision must be one of {', '.join(PRECISIONS)}, got {precision!r}")
-    if backend not in BACKENDS:
-        raise SVSError(f"backend must be one of {', '.join(BACKENDS)}, got {backend!r}")
+    check_backend_precision(backend, precision, cli=False)
     if backend != "torch":
         from svs_model.runtime.backends import require_runtime
 
@@ -375,8 +371,9 @@ def load_pipeline(checkpoint_dir: str | None = None, preset: str | None = None, 
     if checkpoint_dir is not None:
         model, infos["checkpoint"] = load_checkpoint(checkpoint_dir, preset=preset)
     elif vsn_from is not None or smn_from is not None:
-        # Stage checkpoints only: each decides the config of the parts it brings.
-        cfg = get_preset(preset or checkpoint_preset(vsn_from or smn_from))
+        # Stage checkpoints only: each decides the config of the parts it brings, and the
+        # first one the rest (canonical): a saved model never reads config.py's presets.
+        cfg = checkpoint_config(vsn_from or smn_from)
         if vsn_from is not None:
             cfg = replace(cfg, vsn=checkpoint_config(vsn_from).vsn)
         if smn_from is not None:

@@ -10,15 +10,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from svs_model.camera import Camera
-
-MODES = ("svs", "stereo_gt_right", "prob_disp")
-# The trained network parts each mode reads; a checkpoint without them would run freshly
-# initialised weights and print plausible-looking garbage.
-MODE_PARTS: dict[str, tuple[str, ...]] = {
-    "svs": ("vsn", "upsample", "smn"),
-    "prob_disp": ("vsn",),
-    "stereo_gt_right": ("smn",),
-}
+from svs_model.modes import MODE_PARTS, MODES  # noqa: F401  (their old import path)
 
 
 @dataclass

@@ -139,7 +139,7 @@ def test_log_passes_precision_and_a_named_checkpoint(tmp_path, image, recorded):
 
 
 def test_view_passes_precision_and_device(monkeypatch, image, recorded):
-    monkeypatch.setattr("svs_viz.viser_app.serve_forever", lambda server: server.stop())
+    monkeypatch.setattr("svs_viz.explorer.serve_forever", lambda server: server.stop())
     result = runner.invoke(app, ["view", str(image), "--port", str(_free_port()), "--precision", "bf16",
                                  "--out", str(image.parent / "view_out")])
     assert result.exit_code == 0, (result.output, result.exception)

@@ -376,7 +376,7 @@ def test_a_corrupt_pair_is_found_when_the_set_is_opened(tmp_path, monkeypatch):
 
 
 def test_truncated_proxy_cache_entry_is_rebuilt(tmp_path):
-    from svs_model.train.proxy_labels import ProxyOptions, cached_proxy
+    from svs_model.data.proxy_labels import ProxyOptions, cached_proxy
 
     rng = np.random.default_rng(0)
     left = cv2.GaussianBlur(rng.integers(0, 255, (64, 128, 3), dtype=np.uint8), (3, 3), 0)

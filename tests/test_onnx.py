@@ -248,6 +248,27 @@ def test_cache_is_reused_and_a_damaged_entry_rebuilt(frame, capsys, pipes):
     assert not [p for p in path.parent.iterdir() if p.name.startswith(".")]  # no temp file left
 
 
+def test_a_cache_entry_of_another_mode_is_rebuilt_not_run(frame, capsys, pipes):
+    """The cache identity includes the mode, checked on load: a prob_disp graph under the svs
+    graph's name (a copied or renamed entry) is re-exported, never run as the svs graph
+    (today's KeyError 'disparity')."""
+    want = pipes["onnxruntime"].predict(frame).disparity_px
+    runner = pipes["onnxruntime"].runner
+    svs_path = backends.cache_path(runner.expected, "svs")
+    prob_path = backends.cache_path(runner.expected, "prob_disp")
+    pipes["onnxruntime"].predict(frame, mode="prob_disp")  # the prob_disp graph is cached too
+    svs_path.write_bytes(prob_path.read_bytes())
+    capsys.readouterr()
+    pred = load_pipeline(TINY, backend="onnxruntime").predict(frame)
+    err = capsys.readouterr().err
+    assert "a graph of mode prob_disp, expected mode svs" in err and "exporting the networks (svs)" in err
+    np.testing.assert_allclose(pred.disparity_px, want, atol=1e-4)
+    session = backends.OnnxSession(svs_path, "onnxruntime")
+    assert session.metadata["mode"] == "svs"
+    with pytest.raises(SVSError, match="expected mode prob_disp"):
+        backends.check_identity(session, runner.expected, "tiny", mode="prob_disp")
+
+
 def test_export_refuses_sizes_the_networks_cannot_take(tmp_path):
     model = SVSNet(get_preset("tiny"))
     for size, message in [((100, 96), "multiple of 32"), ((0, 96), "multiple of 32")]:

@@ -31,5 +31,19 @@ def test_road_heights_follow_the_predicted_scale():
 
 
 def test_road_cli_refuses_a_bad_folder(tmp_path, capsys):
+    # the old entry point (python -m svs_model.eval.road) warns, then runs as before
     assert main(["--checkpoint", "tiny-e2e", "--root", str(tmp_path / "none")]) == 2
-    assert capsys.readouterr().err.startswith("error: ")
+    warning, error = capsys.readouterr().err.splitlines()
+    assert "deprecated; run `svs road`" in warning and error.startswith("error: ")
+
+
+def test_svs_road_is_a_subcommand_with_one_error_line(tmp_path):
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    svs = Path(sys.executable).parent / "svs"
+    done = subprocess.run([str(svs), "road", "--checkpoint", "tiny-e2e", "--root", str(tmp_path / "none")],
+                          capture_output=True, text=True, timeout=120)
+    assert done.returncode == 2 and done.stderr.startswith("error: ") and len(done.stderr.splitlines()) == 1
+    assert "road" in subprocess.run([str(svs), "--help"], capture_output=True, text=True, timeout=60).stdout

@@ -7,6 +7,7 @@ import pytest
 import torch
 
 from svs_model.data.augment import photometric_augment
+from svs_model.data.proxy_labels import ProxyOptions, cached_proxy, lr_consistent, sgbm_proxy
 from svs_model.data.sample import StereoSample
 from svs_model.train.datasets import ConcatSource
 from svs_model.train.photometric import (
@@ -17,7 +18,6 @@ from svs_model.train.photometric import (
     ssim,
     warp_right_to_left,
 )
-from svs_model.train.proxy_labels import ProxyOptions, cached_proxy, lr_consistent, sgbm_proxy
 
 
 def _textured_pair(w: int = 256, h: int = 96, shift: int = 12, seed: int = 0):

@@ -1,4 +1,4 @@
-"""Teacher labels (``svs_model.train.teacher_labels``): file lookup, the left-right check,
+"""Teacher labels (``svs_model.data.teacher_labels``): file lookup, the left-right check,
 flip-and-swap from the right-view map, and the SGBM fallback, on pairs made here."""
 
 from __future__ import annotations
@@ -11,10 +11,10 @@ import pytest
 
 from svs_model.data.augment import flip_swap, resize_sample
 from svs_model.data.real_pairs import RealPairsDataset
+from svs_model.data.teacher_labels import TeacherLabelledSource, teacher_files, teacher_labels
 from svs_model.errors import SVSError
 from svs_model.io_utils import write_kitti_disparity
 from svs_model.train.datasets import open_real_pairs
-from svs_model.train.teacher_labels import TeacherLabelledSource, teacher_files, teacher_labels
 
 SHARED = Path(__file__).resolve().parents[1] / ".." / "shared" / "data"
 W, H, D = 96, 48, 6

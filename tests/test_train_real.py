@@ -138,11 +138,33 @@ def test_heldout_scores_take_each_part_from_its_checkpoint(tmp_path, capsys):
     assert a["mono_d1_pct"] != b["mono_d1_pct"]
     assert c["mono_d1_pct"] == a["mono_d1_pct"] and c["stereo_epe_px"] == a["stereo_epe_px"]
     assert 0 <= a["mono_d1_pct"] <= 100 and a["mono_epe_px"] > 0
+    # the old entry point (python -m svs_model.eval.heldout) warns, then runs as before
     assert main(["--vsn", "tiny-e2e", "--smn", "tiny-e2e", "--root", str(tmp_path / "none"),
                  "--proxy-cache", str(cache)]) == 2
-    assert capsys.readouterr().err.startswith("error: ")
+    warning, error = capsys.readouterr().err.splitlines()
+    assert "deprecated; run `svs heldout`" in warning and error.startswith("error: ")
     assert main(["--vsn", "tiny-e2e", "--root", str(root), "--proxy-cache", str(cache)]) == 2
     assert "go together" in capsys.readouterr().err
+
+
+def test_svs_heldout_command_prints_the_scores(tmp_path):
+    import json
+
+    from typer.testing import CliRunner
+
+    from svs_model.cli.main import app
+    from svs_model.eval.heldout import heldout_scores
+
+    root = _pair_folder(tmp_path / "pairs", n=2)
+    cache = tmp_path / "proxy-cache"
+    result = CliRunner().invoke(app, ["heldout", "--checkpoint", "tiny-e2e", "--root", str(root),
+                                      "--proxy-cache", str(cache)])
+    assert result.exit_code == 0, result.output
+    assert json.loads(result.stdout) == heldout_scores([root], cache, checkpoint="tiny-e2e")
+    bad = CliRunner().invoke(app, ["heldout", "--vsn", "tiny-e2e", "--root", str(root)])
+    assert bad.exit_code != 0 and "go together" in str(bad.exception)
+    bad = CliRunner().invoke(app, ["heldout", "--checkpoint", "tiny-e2e", "--root", str(root), "--split", "x"])
+    assert bad.exit_code != 0 and "--split: unknown value 'x'" in str(bad.exception)
 
 
 def test_sqrt_balanced_indices_resample_small_sequences():

@@ -10,8 +10,9 @@ from typing import Annotated
 import typer
 
 from svs_model.errors import SVSError
+from svs_model.eval.metrics import DEPTH_METRIC_KEYS
 
-DEPTH_KEYS = ("abs_rel", "sq_rel", "rmse", "rmse_log", "a1", "a2", "a3", "n_frames")
+DEPTH_KEYS = (*DEPTH_METRIC_KEYS, "n_frames")
 STEREO_KEYS = ("d1_bg", "d1_fg", "d1_all", "epe", "n_pixels", "density")
 
 

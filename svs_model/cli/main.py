@@ -29,6 +29,8 @@ COMMANDS = [
     ("eval", "eval_model", "eval_model"),
     ("train", "train", "train"),
     ("reproduce", "reproduce", "reproduce"),
+    ("heldout", "heldout", "heldout"),
+    ("road", "heldout", "road"),
     ("log", "viz", "log"),
     ("view", "viz", "view"),
     ("export", "viz", "export"),

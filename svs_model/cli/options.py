@@ -9,6 +9,7 @@ from pathlib import Path
 
 from svs_model.errors import SVSError
 from svs_model.eval.depth_protocol import CAPS
+from svs_model.runtime import PRECISIONS as PRECISION_NAMES  # torch-free
 from svs_model.synth.scene import TEST_SEED_OFFSET as TEST_SEED_BASE
 
 
@@ -156,8 +157,6 @@ def check_host(host: str, option: str = "--host") -> str:
               file=sys.stderr)
     return host
 
-
-PRECISION_NAMES = ("fp32", "bf16")  # svs_model.pipeline.PRECISIONS, without importing torch
 
 
 # torch.device's types (torch 2.x), so a mistyped --device is one line before torch loads;

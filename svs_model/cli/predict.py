@@ -122,7 +122,7 @@ def predict(
 
     from svs_model.cli import options
     from svs_model.io_utils import IMAGE_SUFFIXES, list_images, read_image_rgb
-    from svs_model.prediction import MODES
+    from svs_model.modes import MODES
 
     # every option is checked before torch is imported or a model is loaded
     if mode not in MODES:

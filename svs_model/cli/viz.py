@@ -62,6 +62,26 @@ def progress(line: str) -> None:
     print(line, file=sys.stderr, flush=True)
 
 
+def _serve_explorer(command: str, host: str, port: int, get_frame, names: list[str], models, **app_options) -> None:
+    """Start the explorer (``svs_viz.explorer``, its public entry point) on host:port and
+    serve until Ctrl+C; the server and the page's temp folder go on every way out."""
+    import shutil
+
+    from svs_viz import explorer
+
+    progress(f"{command}: starting the viewer ...")
+    server = explorer.start_server(host, port)
+    app = None
+    try:
+        app = explorer.ExplorerApp(server, get_frame, names, models, **app_options)
+        typer.echo(f"{command}: http://{host}:{port}  (Ctrl+C to stop)")
+        explorer.serve_forever(server)
+    finally:   # an error before serving: the server and the temp folder go too
+        if app is not None:
+            shutil.rmtree(app.temp_dir, ignore_errors=True)
+        server.stop()
+
+
 def _camera_spec(calib, fx, fy, cx, cy, baseline):
     from svs_viz.frames import CameraSpec
 
@@ -172,9 +192,6 @@ def view(
 
     for folder in extra:
         resolve_checkpoint(folder)
-    import shutil
-
-    from svs_viz import viser_app
     from svs_viz.explorer.models import cli_model_choice
     from svs_viz.frames import FrameResults, discover_frames, open_pipeline
 
@@ -186,20 +203,9 @@ def view(
     progress(f"svs view: predicting {sources[0].name} (the others when you open them) ...")
     first = results(0)  # fail on a bad first frame before a server starts
     models = cli_model_choice(checkpoint, extra, pipeline, backend, precision, device)
-    progress("svs view: starting the viewer ...")
-    server = viser_app.start_server(host, port)
-    app = None
-    try:
-        app = viser_app.ExplorerApp(
-            server, lambda i: results(i).frame, results.names, models, out_dir=out,
-            depth_cap_m=depth_cap, seed_results={0: first}, camera_spec=spec,
-            shared_uploads=shared_uploads)
-        typer.echo(f"svs view: http://{host}:{port}  (Ctrl+C to stop)")
-        viser_app.serve_forever(server)   # the finally below removes the temp folder
-    finally:   # an error before serving: the server and the temp folder go too
-        if app is not None:
-            shutil.rmtree(app.temp_dir, ignore_errors=True)
-        server.stop()
+    _serve_explorer("svs view", host, port, lambda i: results(i).frame, results.names, models, out_dir=out,
+                    depth_cap_m=depth_cap, seed_results={0: first}, camera_spec=spec,
+                    shared_uploads=shared_uploads)
 
 
 def export(
@@ -288,9 +294,6 @@ def demo(
                        "uploaded to the viewer; --no-serve starts none")
     if calib is not None and not calib.exists():  # an upload would find out only in the page
         raise SVSError(f"{calib}: --calib not found")
-    import shutil
-
-    from svs_viz import viser_app
     from svs_viz.demo import print_outputs, run_demo
     from svs_viz.explorer.models import cli_model_choice
     from svs_viz.explorer.server import check_port_free
@@ -302,19 +305,8 @@ def demo(
     print_outputs(outputs)
     if no_serve:
         return
-    progress("svs demo: starting the viewer ...")
-    server = viser_app.start_server(host, port)
     res = outputs.results
     models = cli_model_choice(checkpoint, [], outputs.pipeline, backend, precision, device)
-    app = None
-    try:
-        app = viser_app.ExplorerApp(
-            server, lambda i: res[i].frame, [r.frame.name for r in res], models, out_dir=out,
-            depth_cap_m=depth_cap, seed_results=dict(enumerate(res)), camera_spec=spec,
-            examples=False)
-        typer.echo(f"svs demo: http://{host}:{port}  (Ctrl+C to stop)")
-        viser_app.serve_forever(server)   # the finally below removes the temp folder
-    finally:
-        if app is not None:
-            shutil.rmtree(app.temp_dir, ignore_errors=True)
-        server.stop()
+    _serve_explorer("svs demo", host, port, lambda i: res[i].frame, [r.frame.name for r in res], models,
+                    out_dir=out, depth_cap_m=depth_cap, seed_results=dict(enumerate(res)), camera_spec=spec,
+                    examples=False)

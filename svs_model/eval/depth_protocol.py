@@ -41,7 +41,7 @@ from collections.abc import Mapping
 import numpy as np
 
 from svs_model.errors import SVSError
-from svs_model.eval.metrics import depth_errors
+from svs_model.eval.metrics import DEPTH_METRIC_KEYS, depth_errors
 
 CAPS: dict[int, tuple[float, float]] = {80: (1e-3, 80.0), 50: (1.0, 50.0)}
 # How zero disparity scores (step 5), recorded in every depth result's JSON.
@@ -54,7 +54,7 @@ CROPS: dict[str, tuple[float, float, float, float]] = {
     "eigen": (0.3324324, 0.91351351, 0.0359477, 0.96405229),
 }
 
-METRIC_KEYS = ("abs_rel", "sq_rel", "rmse", "rmse_log", "a1", "a2", "a3")
+METRIC_KEYS = DEPTH_METRIC_KEYS
 
 
 def crop_mask(height: int, width: int, crop: str | None) -> np.ndarray:

@@ -35,6 +35,10 @@ KITTI_ERROR_LUT = np.array([
 
 # ---------------------------------------------------------------- depth (metres)
 
+# The names of the seven depth metrics, in the order every table prints them: the one list
+# (``depth_errors`` returns these keys; the protocol, ``svs eval`` and ``svs eval-depth`` use it).
+DEPTH_METRIC_KEYS = ("abs_rel", "sq_rel", "rmse", "rmse_log", "a1", "a2", "a3")
+
 def depth_errors(gt_m: np.ndarray, pred_m: np.ndarray) -> dict[str, float]:
     """The seven standard depth metrics (Eigen et al.; monodepth2's ``compute_errors``).
 

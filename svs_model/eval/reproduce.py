@@ -289,7 +289,7 @@ def real_checkpoint_table(real_root: Path, checkpoints: Sequence[str], crop: str
     with its Velodyne scan. Returns {set: {"n_frames", "bm", "sgbm", checkpoint: {method: scores}}}."""
     from svs_model.data.kitti_stereo import KittiStereoDataset
     from svs_model.data.middlebury import MiddleburyDataset
-    from svs_model.prediction import MODE_PARTS
+    from svs_model.modes import MODE_PARTS
 
     out: dict = {"root": str(real_root), "checkpoints": list(checkpoints)}
     pipelines: dict = {}

@@ -13,24 +13,27 @@ from pathlib import Path
 
 import numpy as np
 
-from svs_model.camera import Camera
+from svs_model.camera import KITTI_SIZE_WH, Camera
 from svs_model.data.sample import StereoSample
 from svs_model.errors import SVSError
+from svs_model.eval.baselines import METHODS as OPENCV_BASELINES
 from svs_model.eval.depth_protocol import CAPS, GT_DEPTH_AXES, ZERO_DISPARITY_RULE  # noqa: F401  (re-exported)
+from svs_model.eval.metrics import DEPTH_METRIC_KEYS
+from svs_model.modes import MODES
+from svs_model.runtime import PRECISIONS  # noqa: F401  (re-exported)
 from svs_model.synth.scene import TEST_SEED_OFFSET as TEST_SEED_BASE
 
-METHODS = ("svs", "prob_disp", "stereo_gt_right", "bm", "sgbm")
-NETWORK_METHODS = ("svs", "prob_disp", "stereo_gt_right")
-OPENCV_METHODS = ("bm", "sgbm")
+OPENCV_METHODS = OPENCV_BASELINES
+NETWORK_METHODS = MODES
+METHODS = (*NETWORK_METHODS, *OPENCV_METHODS)
 DATASETS = ("synth", "kitti-eigen", "kitti2015", "sceneflow", "middlebury")
 # Datasets whose ground truth is metric depth of a KITTI-like driving camera; the 0-80 m and
 # 1-50 m caps mean nothing on Scene Flow's (fx=1050, B=1) or Middlebury's indoor scenes.
 DEPTH_DATASETS = ("synth", "kitti-eigen", "kitti2015")
-DEPTH_KEYS = ("abs_rel", "sq_rel", "rmse", "rmse_log", "a1", "a2", "a3")
+DEPTH_KEYS = DEPTH_METRIC_KEYS
 STEREO_KEYS = ("d1_bg", "d1_fg", "d1_all", "epe")
 CROPS = ("garg", "eigen", "none")
-PRECISIONS = ("fp32", "bf16")  # svs_model.pipeline.PRECISIONS, without importing torch here
-DEFAULT_SIZE_WH = (1242, 375)
+DEFAULT_SIZE_WH = KITTI_SIZE_WH
 
 
 # ---------------------------------------------------------------------------------------

@@ -7,9 +7,14 @@ before anything heavy is imported.
 
 from __future__ import annotations
 
+from svs_model.modes import MODES
+
+# The one list of each (the CLI, load_pipeline, the ONNX sessions and svs eval all check
+# against these, through check_backend_precision).
 BACKENDS = ("torch", "onnxruntime", "openvino")
-# The modes an exported graph serves (prob_disp: the VSN alone).
-EXPORT_MODES = ("svs", "stereo_gt_right", "prob_disp")
+PRECISIONS = ("fp32", "bf16")
+# The modes an exported graph serves (prob_disp: the VSN alone): every inference mode.
+EXPORT_MODES = MODES
 # What to install for each runtime (the extras of pyproject.toml).
 INSTALL_HINT = {
     "onnx": "pip install 'svs[onnx]'",
@@ -22,6 +27,22 @@ BACKEND_HELP = ("torch | onnxruntime | openvino: the networks as one ONNX graph,
                 "a cache on first use (the svs extras onnx / openvino install them).")
 
 
+def check_backend_precision(backend: str, precision: str = "fp32", cli: bool = True) -> None:
+    """SVSError unless ``backend`` and ``precision`` are known and go together (bfloat16
+    runs in torch and OpenVINO only): the one check of the pair, for the CLI (before torch
+    is imported), ``load_pipeline``, ``SVSPipeline`` and the ONNX sessions. ``cli``: the
+    messages name the options (``--backend: ...``), else the arguments."""
+    from svs_model.errors import SVSError
+
+    for name, value, known in (("backend", backend, BACKENDS), ("precision", precision, PRECISIONS)):
+        if value not in known:
+            raise SVSError(f"--{name}: unknown value {value!r}; choose one of {', '.join(known)}" if cli
+                           else f"{name} must be one of {', '.join(known)}, got {value!r}")
+    if precision != "fp32" and backend not in ("torch", "openvino"):
+        raise SVSError(f"--precision {precision} is not available with --backend {backend} "
+                       "(float32 only); use --backend openvino or torch")
+
+
 def check_backend_options(backend: str, precision: str = "fp32", device: str = "cpu",
                           onnx_path=None) -> None:
     """The CLI's --backend / --onnx checks, before torch is imported: SVSError naming the
@@ -30,15 +51,11 @@ def check_backend_options(backend: str, precision: str = "fp32", device: str = "
 
     from svs_model.errors import SVSError
 
-    if backend not in BACKENDS:
-        raise SVSError(f"--backend: unknown value {backend!r}; choose one of {', '.join(BACKENDS)}")
+    check_backend_precision(backend, precision)
     if backend == "torch":
         if onnx_path is not None:
             raise SVSError("--onnx needs --backend onnxruntime or openvino")
         return
-    if precision != "fp32" and backend != "openvino":
-        raise SVSError(f"--precision {precision} is not available with --backend {backend} "
-                       "(float32 only); use --backend openvino or torch")
     if str(device).split(":")[0] != "cpu":
         raise SVSError(f"--backend {backend} runs on the CPU; --device {device} is for --backend torch")
     if onnx_path is not None:
@@ -49,4 +66,5 @@ def check_backend_options(backend: str, precision: str = "fp32", device: str = "
             raise SVSError(f"{path}: --onnx must be an .onnx file")
 
 
-__all__ = ["BACKENDS", "BACKEND_HELP", "EXPORT_MODES", "INSTALL_HINT", "check_backend_options"]
+__all__ = ["BACKENDS", "BACKEND_HELP", "EXPORT_MODES", "INSTALL_HINT", "PRECISIONS", "check_backend_options",
+           "check_backend_precision"]

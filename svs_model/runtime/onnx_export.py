@@ -36,6 +36,7 @@ from torch import nn
 from svs_model.errors import SVSError
 from svs_model.networks.svsnet import SVSNet
 from svs_model.runtime import EXPORT_MODES, INSTALL_HINT
+from svs_model.runtime.onnx_session import OnnxSession, installed_runtimes
 
 OPSET = 17
 # Bumped whenever the exported graph changes; part of every cache key.
@@ -248,8 +249,6 @@ def verify_against_torch(graph: ExportGraph, path: Path, inputs: tuple[torch.Ten
                          output_names: list[str], report: ExportReport) -> None:
     """Run the file in the first installed runtime and compare with PyTorch: every output
     within 1e-3 of its largest magnitude (at least 1), else SVSError. Fills ``report``."""
-    from svs_model.runtime.backends import OnnxSession, installed_runtimes
-
     runtimes = installed_runtimes()
     if not runtimes:
         return

@@ -318,7 +318,7 @@ def open_real_pairs(root, split: str, labels: bool, cache_dir: Path | None, flip
 
     pairs = ds = RealPairsDataset(real_roots(root), split=split, known_camera=known_camera)
     if teacher is not None:
-        from svs_model.train.teacher_labels import TeacherLabelledSource
+        from svs_model.data.teacher_labels import TeacherLabelledSource
 
         ds = TeacherLabelledSource(pairs, teacher)
     if balance:
@@ -327,7 +327,7 @@ def open_real_pairs(root, split: str, labels: bool, cache_dir: Path | None, flip
         ds = FlipSwapSource(ds)
     if not labels:
         return ds
-    from svs_model.train.proxy_labels import ProxyLabelledSource
+    from svs_model.data.proxy_labels import ProxyLabelledSource
 
     return ProxyLabelledSource(ds, cache_dir)
 

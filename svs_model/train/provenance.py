@@ -50,7 +50,7 @@ def teacher_record(teacher: Path | None, roots: list[Path]) -> dict | None:
     if teacher is None:
         return None
     from svs_model.data.real_pairs import RealPairsDataset
-    from svs_model.train.teacher_labels import teacher_files
+    from svs_model.data.teacher_labels import teacher_files
 
     pairs = RealPairsDataset(roots).pairs
     manifest = Path(teacher) / "MANIFEST.tsv"

@@ -10,10 +10,14 @@
 - ``picking``: click -> pixel and the pixel readout; ``scores``: per-frame scores as `svs eval`
 - ``downloads``: the files the Download buttons send; ``models``: the checkpoint choice
 - ``page``: the page title and script; ``server``: start, stop, signals, temp folder
+- ``scripted``: ``Explorer``, one server-wide session over fixed results (scripts, benchmarks)
+
+The names below are the explorer's public entry point (the commands import them from here).
 """
 
 from svs_viz.explorer.app import ExplorerApp
 from svs_viz.explorer.models import ModelChoice
+from svs_viz.explorer.scripted import Explorer
 from svs_viz.explorer.server import check_port_free, serve_forever, start_server
 
-__all__ = ["ExplorerApp", "ModelChoice", "check_port_free", "serve_forever", "start_server"]
+__all__ = ["Explorer", "ExplorerApp", "ModelChoice", "check_port_free", "serve_forever", "start_server"]
