@@ -42,7 +42,7 @@ from svs_model.networks import SVSNet  # noqa: E402
 from svs_model.pipeline import PRECISIONS, SVSPipeline  # noqa: E402
 from svs_model.runtime.backends import installed_runtimes  # noqa: E402
 
-FRAME_WH = (1242, 375)
+FRAME_WH = KITTI_SIZE_WH
 
 
 def textured_pair(

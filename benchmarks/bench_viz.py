@@ -18,7 +18,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 
 from viz_fakes import FakePipeline, textured_image  # noqa: E402
 
-from svs_model.camera import kitti_default_camera  # noqa: E402
+from svs_model.camera import KITTI_SIZE_WH, kitti_default_camera  # noqa: E402
 from svs_viz.frames import GROUND_TRUTH, SVS, Frame, compute_methods  # noqa: E402
 
 
@@ -143,15 +143,15 @@ def bench_upload() -> None:
         pipe, what = load_pipeline(), "shipped tiny pipeline, 2 threads"
     except Exception as e:  # noqa: BLE001 - a benchmark falls back to the fake
         pipe, what = FakePipeline((320, 96), 33), f"fake pipeline ({type(e).__name__})"
-    img = textured_image(375, 1242)
-    frame = Frame("first", img, kitti_default_camera(1242, 375))
+    img = textured_image(KITTI_SIZE_WH[1], KITTI_SIZE_WH[0])
+    frame = Frame("first", img, kitti_default_camera())
     first = compute_methods(pipe, frame)
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
     server = start_server("127.0.0.1", port)
     app = Explorer(server, lambda _: first, 1, pipeline=pipe)
-    pngs = [cv2.imencode(".png", textured_image(375, 1242, seed=k)[:, :, ::-1])[1].tobytes()
+    pngs = [cv2.imencode(".png", textured_image(KITTI_SIZE_WH[1], KITTI_SIZE_WH[0], seed=k)[:, :, ::-1])[1].tobytes()
             for k in range(6)]
     it = iter(pngs)
     times = _ms(lambda: app.add_upload("kitti.png", next(it)), 6)[1:]

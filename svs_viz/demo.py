@@ -11,6 +11,7 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from svs_model.camera import KITTI_SIZE_WH
 from svs_model.io_utils import write_image_rgb
 from svs_viz.clean import DEFAULT_EDGE_PX_PER_PX
 from svs_viz.frames import SVS, Frame, FrameResult, compute_methods
@@ -18,7 +19,7 @@ from svs_viz.panels import frame_panels
 
 # (seed, mode): the first driving scene is the "real-looking default" shown first.
 DEMO_SCENES = ((0, "driving"), (1, "driving"), (2, "flying"))
-DEMO_SIZE_WH = (1242, 375)
+DEMO_SIZE_WH = KITTI_SIZE_WH
 
 
 @dataclass

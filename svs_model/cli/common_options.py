@@ -12,12 +12,14 @@ from typing import Annotated
 
 import typer
 
+from svs_model.camera import KITTI_SIZE_WH
 from svs_model.config import DEFAULT_CHECKPOINT, SYNTH_CHECKPOINT
 from svs_model.runtime import BACKEND_HELP
 
 DEFAULT_PRECISION = "fp32"
 DEFAULT_DEVICE = "cpu"
 DEFAULT_BACKEND = "torch"
+KITTI_SIZE_TEXT = f"{KITTI_SIZE_WH[0]}x{KITTI_SIZE_WH[1]}"  # the synth scenes' default --size
 
 # The shipped checkpoints, read from the package folder (torch-free, unlike svs_model.checkpoint).
 WEIGHTS_DIR = Path(__file__).resolve().parents[1] / "weights"

@@ -13,6 +13,7 @@ from svs_model.cli.common_options import (
     DEFAULT_CHECKPOINT,
     DEFAULT_DEVICE,
     DEFAULT_PRECISION,
+    KITTI_SIZE_TEXT,
     BackendOpt,
     DeviceOpt,
     PrecisionOpt,
@@ -34,7 +35,7 @@ def eval_model(
     json_out: Annotated[Path | None, typer.Option("--json", help="Write the scores as JSON here.")] = None,
     num: Annotated[int | None, typer.Option(help="Evaluate the first N frames (synth: render N scenes, "
                                                     "default 40).")] = None,
-    size: Annotated[str, typer.Option(help="Synth scene size WxH.")] = "1242x375",
+    size: Annotated[str, typer.Option(help="Synth scene size WxH.")] = KITTI_SIZE_TEXT,
     seed: Annotated[int, typer.Option(help="First synth test seed (>= 10000000).")] = 10_000_000,
     split: Annotated[Path | None, typer.Option(help="kitti-eigen: the test list "
                                                        "(default ROOT/eigen_test_files.txt).")] = None,

@@ -7,6 +7,8 @@ from typing import Annotated
 
 import typer
 
+from svs_model.cli.common_options import KITTI_SIZE_TEXT
+
 
 def reproduce(
     out: Annotated[Path, typer.Option(help="Output folder: reproduce.md, reproduce.json, figures/*.png.")],
@@ -14,7 +16,7 @@ def reproduce(
     num: Annotated[int, typer.Option(help="Number of fresh test scenes.")] = 40,
     checkpoints: Annotated[Path | None, typer.Option(help="Folder holding tiny-vsn/, tiny-smn/, tiny-e2e/ "
                                                           "(default: the shipped checkpoints).")] = None,
-    size: Annotated[str, typer.Option(help="Scene size WxH.")] = "1242x375",
+    size: Annotated[str, typer.Option(help="Scene size WxH.")] = KITTI_SIZE_TEXT,
     real_data: Annotated[Path | None, typer.Option(help="Real frames with ground truth, laid out as in "
                                                         "docs/data.md (default: a shared/data/real folder next "
                                                         "to the working or repository folder, when present).")] = None,

@@ -16,7 +16,7 @@ import numpy as np
 from svs_model.errors import SVSError
 from svs_model.runtime import BACKENDS, INSTALL_HINT, check_backend_precision
 
-RUNTIMES = ("onnxruntime", "openvino")
+RUNTIMES = tuple(b for b in BACKENDS if b != "torch")  # the ONNX runtimes
 OV_PRECISION = {"fp32": "f32", "bf16": "bf16"}  # svs_model.runtime.PRECISIONS -> OpenVINO's names
 
 

@@ -27,14 +27,14 @@ import cv2
 import numpy as np
 from tqdm import tqdm
 
-from svs_model.camera import Camera
+from svs_model.camera import KITTI_SIZE_WH, Camera
 from svs_model.errors import SVSError
 from svs_model.io_utils import atomic_path, write_image_rgb, write_kitti_disparity, write_pfm
 from svs_model.synth.rig import resolve_rig
 from svs_model.synth.scene import MODES, SynthOptions, SynthScene, render_scene
 
 LAYOUTS = ("kitti-raw", "kitti2015", "sceneflow")
-DEFAULT_SIZE_WH = {"kitti-raw": (1242, 375), "kitti2015": (1242, 375), "sceneflow": (960, 540)}
+DEFAULT_SIZE_WH = {"kitti-raw": KITTI_SIZE_WH, "kitti2015": KITTI_SIZE_WH, "sceneflow": (960, 540)}
 DEFAULT_MODE = {"kitti-raw": "driving", "kitti2015": "driving", "sceneflow": "flying"}
 RAW_DATE = "2000_01_01"
 RAW_DRIVE = f"{RAW_DATE}_drive_0001_sync"

@@ -9,6 +9,7 @@ import threading
 from collections.abc import Callable
 from pathlib import Path
 
+from svs_model.camera import KITTI_FX, KITTI_SIZE_WH
 from svs_model.errors import SVSError
 from svs_viz.explorer.cloud import MAX_POINTS
 from svs_viz.explorer.models import ModelChoice
@@ -18,8 +19,8 @@ from svs_viz.explorer.uploads import UploadQueue
 from svs_viz.frames import CameraSpec, Frame, FrameResult, compute_methods
 
 log = logging.getLogger("svs_viz.explorer")
-TRAIN_SIZE_WH = (1242, 375)  # KITTI: what the shipped models were trained on
-TRAIN_FX_PX = 721.5
+TRAIN_SIZE_WH = KITTI_SIZE_WH  # KITTI: what the shipped models were trained on
+TRAIN_FX_PX = KITTI_FX
 MAX_SESSIONS = 16            # open tabs served at once (each holds its maps and clouds)
 
 

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from svs_model.camera import Camera
+from svs_model.camera import KITTI_SIZE_WH, Camera
 from svs_model.errors import SVSError
 from svs_viz.frames import Frame, FrameResult
 
@@ -178,8 +178,8 @@ class ResultCache:
                 del self._items[k]
 
 
-def calibration_camera(name: str, content: bytes, scratch: Path, width: int = 1242,
-                       height: int = 375) -> Camera:
+def calibration_camera(name: str, content: bytes, scratch: Path, width: int = KITTI_SIZE_WH[0],
+                       height: int = KITTI_SIZE_WH[1]) -> Camera:
     """The camera in an uploaded calibration file (KITTI calib, Middlebury calib.txt,
     camera.json) for a ``width`` x ``height`` image; SVSError naming the upload when it is
     unusable. The copy in ``scratch`` is removed before returning."""
