@@ -177,18 +177,24 @@ PRESETS: dict[str, SVSConfig] = {
         smn=_TINY_SMN,
         canonical=True,
     ),
-    # The width probe of the real-photo work: tiny's VSN, an SMN twice as wide (4x the
-    # SMN's FLOPs, 1.9 M parameters). Trained only to measure whether width limits matching.
-    "small": SVSConfig(
-        preset="small",
-        vsn=_TINY_VSN,
-        smn=SMNConfig(encoder_channels=(16, 32, 64, 96, 128, 192), redir_channels=16,
-                      decoder_channels=(96, 64, 48, 32, 16, 8), max_displacement=20),
-    ),
+}
+
+# Presets that were kept for one probe and are gone; a checkpoint of one still loads (its
+# config.json holds the whole config), only training one anew needs the preset.
+RETIRED_PRESETS = {
+    "small": "the width probe of the real-photo work (tiny with a 2x wider SMN); its config and "
+             "result are in docs/results.md",
 }
 
 
+def check_preset_name(name: str, known) -> None:
+    """SVSError unless ``name`` is one of ``known`` (saying why when it was retired)."""
+    if name in RETIRED_PRESETS and name not in known:
+        raise SVSError(f"preset {name!r} was retired: {RETIRED_PRESETS[name]}")
+    if name not in known:
+        raise SVSError(f"unknown preset {name!r}; choose one of {', '.join(known)}")
+
+
 def get_preset(name: str) -> SVSConfig:
-    if name not in PRESETS:
-        raise SVSError(f"unknown preset {name!r}; choose one of {', '.join(PRESETS)}")
+    check_preset_name(name, PRESETS)
     return PRESETS[name]

@@ -772,15 +772,13 @@ def test_cli_train_ctrl_c_saves_and_resume_equals_straight_run(tmp_path):
     assert max((a[k] - b[k]).abs().max().item() for k in a) <= 1e-6  # as the resume test above
 
 
-def test_small_width_probe_preset_and_recipe():
-    from svs_model.config import get_preset
-    from svs_model.networks.svsnet import SVSNet
+def test_the_retired_width_probe_preset_says_where_it_went():
+    from svs_model.config import PRESETS, get_preset
+    from svs_model.errors import SVSError
 
-    small, tiny = get_preset("small"), get_preset("tiny")
-    assert small.vsn == tiny.vsn  # only the SMN differs: twice tiny's channels
-    assert small.smn.encoder_channels == tuple(2 * c for c in tiny.smn.encoder_channels)
-    assert small.smn.decoder_channels == tuple(2 * c for c in tiny.smn.decoder_channels)
-    assert 1.8e6 < sum(p.numel() for p in SVSNet(small).smn.parameters()) < 2.1e6
-    probe, match = get_recipe("small").stage("small-smn-match"), get_recipe("tiny").stage("tiny-smn-match")
-    assert probe.steps == match.steps // 2 and probe.crop_wh == match.crop_wh and probe.data == match.data
-    assert probe.optimizer.milestones == tuple(m // 2 for m in match.optimizer.milestones)
+    assert "small" not in PRESETS and "small" not in RECIPES
+    for get in (get_preset, get_recipe):
+        with pytest.raises(SVSError, match="preset 'small' was retired.*docs/results.md"):
+            get("small")
+    with pytest.raises(SVSError, match="unknown preset 'huge'; choose one of"):
+        get_preset("huge")

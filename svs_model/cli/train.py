@@ -19,7 +19,7 @@ FLOAT32_MAX = 3.4028234663852886e38  # numpy.finfo(float32).max, without importi
 def train(
     stage: Annotated[str, typer.Argument(help="vsn, smn, e2e, or recipe (all stages of the preset's recipe)")],
     out: Annotated[Path, typer.Option("--out", help="output folder (training state in OUT/last, checkpoint in OUT/<preset>-<stage>, e.g. OUT/tiny-vsn)")],
-    preset: Annotated[str, typer.Option("--preset", help="tiny, mobile (ImageNet MobileNetV2 VSN, canonical camera: the real-photo chain), paper, or small (the width probe: tiny with a 2x wider SMN); model size and hyper-parameters")] = "tiny",
+    preset: Annotated[str, typer.Option("--preset", help="tiny, mobile (ImageNet MobileNetV2 VSN, canonical camera: the real-photo chain) or paper; model size and hyper-parameters")] = "tiny",
     data: Annotated[str | None, typer.Option("--data", help="synth-driving, synth-flying, kitti-raw, kitti2015 or sceneflow (default: the recipe's)")] = None,
     root: Annotated[list[Path] | None, typer.Option("--root", help="dataset folder; for synth-* an SVS-Synth scene cache (rendered on first use); for real-pairs one or more folders of rectified pairs (repeat --root)")] = None,
     real: Annotated[list[Path] | None, typer.Option("--real", help="recipe: folders of real rectified pairs; adds the real-photo stages (tiny-real-smn, tiny-real-vsn, tiny-real-e2e)")] = None,

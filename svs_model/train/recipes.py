@@ -3,7 +3,7 @@
 ``paper``: the authors' numbers (paper Sec. 3.2-3.4 and 4.2; docs/method.md) where published; the rest is marked.
 ``tiny``: what trains the ``tiny`` model preset on 2 CPU cores in about 90 minutes, the
 four synth stages, on pre-rendered SVS-Synth scenes, plus three real-photo stages with
-``--real``. ``small``: the width probe (one stage). It uses Adam everywhere: a few thousand
+``--real``. ``mobile``: the real-photo chain of the default model. It uses Adam everywhere: a few thousand
 steps of SGD at the paper's learning rates barely move narrow, randomly initialised
 networks (no ImageNet VGG here), while Adam's per-parameter step size converges in that
 budget without per-layer tuning.
@@ -13,6 +13,7 @@ from __future__ import annotations
 
 from dataclasses import asdict, dataclass, field, replace
 
+from svs_model.config import check_preset_name
 from svs_model.errors import SVSError
 
 STAGES = ("vsn", "smn", "e2e")
@@ -88,6 +89,13 @@ class StageRecipe:
     known_camera: ``real-pairs`` stages: train only on pairs whose camera is known (a
         calibration file, or KITTI's frame shape); a mono network cannot learn from a rig of
         unknown focal length and baseline.
+
+    Fields no recipe sets, and why each stays: ``curriculum_steps`` (``override`` sets it to
+    the stage's steps), ``vsn_loss_weight`` (the paper's 0.01, docs/method.md, written once),
+    ``val_scenes`` (the held-out SVS-Synth set's size); ``ckpt_minutes``,
+    ``photometric_weight``, ``proxy_filter``, ``crop_jitter`` and ``sequence_balance`` are
+    what ``svs train``'s options of those names set (the variants of docs/results.md stay
+    reproducible); every checkpoint's config.json records them under "recipe".
     """
 
     name: str
@@ -243,8 +251,7 @@ RECIPES: dict[str, Recipe] = {
 
 
 def get_recipe(preset: str) -> Recipe:
-    if preset not in RECIPES:
-        raise SVSError(f"unknown preset {preset!r}; choose one of {', '.join(RECIPES)}")
+    check_preset_name(preset, RECIPES)
     return RECIPES[preset]
 
 
@@ -287,18 +294,6 @@ def override(stage: StageRecipe, steps: int | None = None, batch_size: int | Non
                    steps=steps or stage.steps, batch_size=batch_size or stage.batch_size,
                    data=data or stage.data, curriculum_steps=stage.curriculum_steps or stage.steps)
 
-
-def _width_probe() -> Recipe:
-    """``small``: tiny's matching stage on the twice-as-wide SMN in half the steps, about
-    the same wall time (a probe put a ``small`` step at 2.1x a tiny one on one core; in the
-    shipped runs it was 1.7x: 1.26 s against 0.73 s at batch 8)."""
-    match = RECIPES["tiny"].stage("tiny-smn-match")
-    steps = MATCH_STEPS // 2
-    opt = replace(match.optimizer, milestones=tuple(m // 2 for m in match.optimizer.milestones), warmup_steps=50)
-    return Recipe(preset="small", stages=(replace(match, name="small-smn-match", steps=steps, optimizer=opt),))
-
-
-RECIPES["small"] = _width_probe()
 
 MOBILE_SMN_STEPS, MOBILE_VSN_STEPS, MOBILE_E2E_STEPS = 1500, 1000, 400
 
