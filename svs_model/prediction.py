@@ -1,7 +1,12 @@
 """The prediction record: everything the viewers and the evaluation need from one frame.
 
-The viewers (``svs_viz``) depend on the model only through this record and
-``svs_model.geometry``; they never reach into the networks."""
+The viewers (``svs_viz``) run the model through ``svs_model.pipeline`` (``load_pipeline``,
+``SVSPipeline.predict``) and read what it predicted only through this record. Beside it they
+import the shared pieces (camera, canonical, geometry, io_utils, colormaps, errors), the
+checkpoint list (checkpoint, config), the data checks and calibration readers, SVS-Synth's
+scenes (the demo) and evaluation's metrics, protocols and baselines (so the explorer's scores
+are ``svs eval``'s). They never import the networks, the ops, training, the ONNX runtime or
+the CLI (``tests/test_layers.py``)."""
 
 from __future__ import annotations
 

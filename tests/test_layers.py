@@ -120,6 +120,11 @@ def test_no_circle_of_imports():
     ("svs_model", "svs_model.cli"),
     ("svs_model", "svs_viz"),
     ("svs_viz", "svs_model.cli"),
+    # the viewer runs the model through the pipeline and reads the Prediction record only
+    ("svs_viz", "svs_model.networks"),
+    ("svs_viz", "svs_model.ops"),
+    ("svs_viz", "svs_model.train"),
+    ("svs_viz", "svs_model.runtime"),
 ])
 def test_lower_layers_never_import_upper_ones(lower, upper):
     """``lower``'s modules (outside ``upper`` itself; svs_model.cli may start the viewer)
