@@ -224,7 +224,7 @@ RECIPES: dict[str, Recipe] = {
             # copies) with SGBM proxy labels, mixed with both synth sets, on 384x128 crops with
             # strong photometric augmentation, from the matching stage.
             # Proxies alone beat proxies + Depth Hints + photometric reconstruction on the
-            # held-out Karlsruhe frames (README, "Real photos"); that variant is
+            # held-out Karlsruhe frames (docs/results.md, "Real photos"); that variant is
             # ``--proxy-filter depth-hints --photometric-weight 1``.
             StageRecipe(name="tiny-real-smn", stage="smn", data="real-pairs", steps=REAL_SMN_STEPS, batch_size=6,
                         optimizer=OptimizerRecipe(name="adam", lr=3e-4, milestones=(int(REAL_SMN_STEPS * 0.8),),
@@ -233,7 +233,7 @@ RECIPES: dict[str, Recipe] = {
                         mix=(("synth-flying", 1000), ("synth-driving", 600)), real_repeat=4, flip_swap=True,
                         smoothness_weight=0.05, ckpt_every=100, log_every=20),
             # The real VSN and e2e stages list the real pairs once beside 600 driving scenes:
-            # of seven VSN variants (README, "Real photos") that had the lowest mean mono D1
+            # of seven VSN variants (docs/results.md, "Real photos") that had the lowest mean mono D1
             # against proxies over the held-out Karlsruhe frames and the held-out KITTI
             # testing pairs; five repeats, sequence balancing and crop jitter learned the
             # Karlsruhe rig at the cost of KITTI.
