@@ -3,7 +3,7 @@
 ``paper``: the authors' numbers (paper Sec. 3.2-3.4 and 4.2; docs/method.md) where published; the rest is marked.
 ``tiny``: what trains the ``tiny`` model preset on 2 CPU cores in about 90 minutes, the
 four synth stages, on pre-rendered SVS-Synth scenes, plus three real-photo stages with
-``--real``. ``small``: the width probe (one stage). It uses Adam everywhere: a few thousand
+``--real``. ``mobile``: the real-photo chain of the default model. It uses Adam everywhere: a few thousand
 steps of SGD at the paper's learning rates barely move narrow, randomly initialised
 networks (no ImageNet VGG here), while Adam's per-parameter step size converges in that
 budget without per-layer tuning.
@@ -13,6 +13,7 @@ from __future__ import annotations
 
 from dataclasses import asdict, dataclass, field, replace
 
+from svs_model.config import check_preset_name
 from svs_model.errors import SVSError
 
 STAGES = ("vsn", "smn", "e2e")
@@ -99,6 +100,13 @@ class StageRecipe:
         real pairs in memory (0: read every sample from disk).
     imagenet_init also starts an SMN's MobileNetV2 feature tower (``features="mobilenet_v2"``)
     in the smn stage.
+
+    Fields no recipe sets, and why each stays: ``curriculum_steps`` (``override`` sets it to
+    the stage's steps), ``vsn_loss_weight`` (the paper's 0.01, docs/method.md, written once),
+    ``val_scenes`` (the held-out SVS-Synth set's size); ``ckpt_minutes``,
+    ``photometric_weight``, ``proxy_filter``, ``crop_jitter`` and ``sequence_balance`` are
+    what ``svs train``'s options of those names set (the variants of docs/results.md stay
+    reproducible); every checkpoint's config.json records them under "recipe".
     """
 
     name: str
@@ -231,7 +239,7 @@ RECIPES: dict[str, Recipe] = {
             # copies) with SGBM proxy labels, mixed with both synth sets, on 384x128 crops with
             # strong photometric augmentation, from the matching stage.
             # Proxies alone beat proxies + Depth Hints + photometric reconstruction on the
-            # held-out Karlsruhe frames (README, "Real photos"); that variant is
+            # held-out Karlsruhe frames (docs/results.md, "Real photos"); that variant is
             # ``--proxy-filter depth-hints --photometric-weight 1``.
             StageRecipe(name="tiny-real-smn", stage="smn", data="real-pairs", steps=REAL_SMN_STEPS, batch_size=6,
                         optimizer=OptimizerRecipe(name="adam", lr=3e-4, milestones=(int(REAL_SMN_STEPS * 0.8),),
@@ -240,7 +248,7 @@ RECIPES: dict[str, Recipe] = {
                         mix=(("synth-flying", 1000), ("synth-driving", 600)), real_repeat=4, flip_swap=True,
                         smoothness_weight=0.05, ckpt_every=100, log_every=20),
             # The real VSN and e2e stages list the real pairs once beside 600 driving scenes:
-            # of seven VSN variants (README, "Real photos") that had the lowest mean mono D1
+            # of seven VSN variants (docs/results.md, "Real photos") that had the lowest mean mono D1
             # against proxies over the held-out Karlsruhe frames and the held-out KITTI
             # testing pairs; five repeats, sequence balancing and crop jitter learned the
             # Karlsruhe rig at the cost of KITTI.
@@ -258,8 +266,7 @@ RECIPES: dict[str, Recipe] = {
 
 
 def get_recipe(preset: str) -> Recipe:
-    if preset not in RECIPES:
-        raise SVSError(f"unknown preset {preset!r}; choose one of {', '.join(RECIPES)}")
+    check_preset_name(preset, RECIPES)
     return RECIPES[preset]
 
 
@@ -302,18 +309,6 @@ def override(stage: StageRecipe, steps: int | None = None, batch_size: int | Non
                    steps=steps or stage.steps, batch_size=batch_size or stage.batch_size,
                    data=data or stage.data, curriculum_steps=stage.curriculum_steps or stage.steps)
 
-
-def _width_probe() -> Recipe:
-    """``small``: tiny's matching stage on the twice-as-wide SMN in half the steps, about
-    the same wall time (a probe put a ``small`` step at 2.1x a tiny one on one core; in the
-    shipped runs it was 1.7x: 1.26 s against 0.73 s at batch 8)."""
-    match = RECIPES["tiny"].stage("tiny-smn-match")
-    steps = MATCH_STEPS // 2
-    opt = replace(match.optimizer, milestones=tuple(m // 2 for m in match.optimizer.milestones), warmup_steps=50)
-    return Recipe(preset="small", stages=(replace(match, name="small-smn-match", steps=steps, optimizer=opt),))
-
-
-RECIPES["small"] = _width_probe()
 
 MOBILE_SMN_STEPS, MOBILE_VSN_STEPS, MOBILE_E2E_STEPS = 1500, 1000, 400
 
