@@ -137,5 +137,6 @@ def test_the_legacy_values_are_what_the_first_configs_meant():
     assert LEGACY_FIELDS == {
         "": {"smn_scale": 2, "canonical": False},
         "vsn": {"encoder": "vgg", "deconv_bias": False},
-        "smn": {"corr_activation": True, "iconv_activation": True, "upsample_raw": False},
+        "smn": {"corr_activation": True, "iconv_activation": True, "upsample_raw": False,
+                "features": "dispnet", "match_hint": False},
     }
