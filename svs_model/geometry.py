@@ -23,11 +23,20 @@ def disparity_to_depth(disparity_px: np.ndarray, fx: float, baseline_m: float) -
     Returns:
         (...) float32 depth in metres (+inf where disparity <= 0, NaN where it is NaN / +inf).
     """
-    d = np.asarray(disparity_px, dtype=np.float64)
-    ok = np.isfinite(d) & (d > EPS_DISPARITY_PX)
-    depth = np.where(np.isnan(d) | (d == np.inf), np.nan, np.inf)
-    depth[ok] = fx * baseline_m / d[ok]
-    return depth.astype(np.float32)
+    disparity_px = np.asarray(disparity_px)
+    out = np.empty(disparity_px.shape, np.float32)
+    flat_in, flat_out = disparity_px.reshape(-1), out.reshape(-1)
+    # float64 temporaries are ~36 bytes a pixel: blocks bound them (a 49 MP photo)
+    for start in range(0, flat_in.size, DEPTH_BLOCK_PIXELS):
+        d = flat_in[start:start + DEPTH_BLOCK_PIXELS].astype(np.float64)
+        ok = np.isfinite(d) & (d > EPS_DISPARITY_PX)
+        depth = np.where(np.isnan(d) | (d == np.inf), np.nan, np.inf)
+        depth[ok] = fx * baseline_m / d[ok]
+        flat_out[start:start + DEPTH_BLOCK_PIXELS] = depth
+    return out
+
+
+DEPTH_BLOCK_PIXELS = 1 << 20
 
 
 def depth_to_disparity(depth_m: np.ndarray, fx: float, baseline_m: float) -> np.ndarray:

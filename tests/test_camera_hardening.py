@@ -150,3 +150,21 @@ def test_camera_json_roundtrip_of_the_intrinsics_file(tmp_path):
     assert d["source"] == "exif" and d["detail"].startswith("EXIF 26 mm")
     again = resolve_camera(1024, 768, calib=path)
     assert again.camera == resolved.camera and again.source == "calibration"
+
+
+def test_full_resolution_outputs_take_memory_by_blocks():
+    """A 49 MP photo's outputs took 6.5 GB (float64 temporaries of the colours and the depth,
+    ~100 and ~36 bytes a pixel); in blocks of rows they stay near the outputs' own size."""
+    import tracemalloc
+
+    from svs_model.colormaps import colorize_disparity
+    from svs_model.geometry import disparity_to_depth
+
+    disp = np.random.default_rng(0).uniform(0, 100, (2000, 2000)).astype(np.float32)  # 4 MP
+    for fn, out_bytes in ((lambda: colorize_disparity(disp), 3),
+                          (lambda: disparity_to_depth(disp, 700.0, 0.5), 4)):
+        tracemalloc.start()
+        fn()
+        peak = tracemalloc.get_traced_memory()[1]
+        tracemalloc.stop()
+        assert peak < (out_bytes + 12) * disp.size, peak / disp.size
