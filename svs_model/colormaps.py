@@ -40,7 +40,7 @@ def colorize_disparity(disp_px: np.ndarray, max_disp: float | None = None) -> np
     return out
 
 
-COLOUR_BLOCK_PIXELS = 1 << 20
+COLOUR_BLOCK_PIXELS = 1 << 18
 
 
 def _kitti_colours(disp_px: np.ndarray, max_disp: float) -> np.ndarray:

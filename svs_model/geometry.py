@@ -36,7 +36,7 @@ def disparity_to_depth(disparity_px: np.ndarray, fx: float, baseline_m: float) -
     return out
 
 
-DEPTH_BLOCK_PIXELS = 1 << 20
+DEPTH_BLOCK_PIXELS = 1 << 18
 
 
 def depth_to_disparity(depth_m: np.ndarray, fx: float, baseline_m: float) -> np.ndarray:

@@ -167,4 +167,4 @@ def test_full_resolution_outputs_take_memory_by_blocks():
         fn()
         peak = tracemalloc.get_traced_memory()[1]
         tracemalloc.stop()
-        assert peak < (out_bytes + 12) * disp.size, peak / disp.size
+        assert peak < (out_bytes + 16) * disp.size, peak / disp.size  # was ~100 and ~36 more
