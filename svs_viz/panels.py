@@ -301,7 +301,7 @@ def frame_panels(result, max_disp_px: float, depth_cap_m: float, channel: int,
     h, w = result.frame.image.shape[:2]
     size = (w, h)
     d = pred.num_disparities
-    channel_px = channel * w / pred.prob_volume.shape[2]
+    channel_px = channel * pred.px_per_channel  # the warp's scale and baseline ratio
     disp_legend = disparity_legend(w, max_disp_px)
     panels = {
         "input": result.frame.image,

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from svs_model.camera import Camera
+from svs_model.camera.pinhole import Camera
 from svs_model.errors import SVSError
 
 RAW_CAM_TO_CAM = "calib_cam_to_cam.txt"
@@ -62,7 +62,7 @@ def _image_size(values, path: Path, key: str) -> tuple[int, int]:
 def check_camera(cam: Camera, source: str) -> Camera:
     """Refuse a camera whose numbers would turn depth into NaN, inf or 0 (the rules of
     ``svs_model.camera.check_camera``); returns ``cam``."""
-    from svs_model.camera import check_camera as check_numbers
+    from svs_model.camera.pinhole import check_camera as check_numbers
 
     check_numbers(cam.fx, cam.baseline_m, fy=cam.fy, cx=cam.cx, cy=cam.cy, width=cam.width,
                   height=cam.height, source=source)

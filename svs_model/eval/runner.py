@@ -212,8 +212,9 @@ def primitive_disparity_at(prob_disparity_vsn: np.ndarray, width: int, height: i
 
 def prediction_to_frame(pred, want_prob: bool) -> FramePrediction:
     """``svs_model.prediction.Prediction`` -> ``FramePrediction``."""
-    h, w = pred.disparity_px.shape
-    prob = primitive_disparity_at(pred.prob_disparity, w, h) if want_prob else None
+    # the VSN's expectation mapped back through the prediction's own warp (for a canonical
+    # frame not a resize of the whole image)
+    prob = pred.primitive_disparity_px() if want_prob else None
     disp = np.nan_to_num(np.asarray(pred.disparity_px, np.float32), nan=0.0, posinf=0.0, neginf=0.0)
     return FramePrediction(np.maximum(disp, 0.0), 1.0, right_view=pred.right_view,
                            prob_disparity_px=prob, timings_ms=dict(pred.timings_ms))
