@@ -98,12 +98,14 @@ def _number(value, name: str, where: str) -> float:
 
 def check_camera(fx: float, baseline_m: float, fy: float | None = None, cx: float | None = None,
                  cy: float | None = None, width: int | None = None, height: int | None = None,
-                 source: str = "", names: dict[str, str] | None = None) -> None:
+                 source: str = "", names: dict[str, str] | None = None,
+                 principal_point_margin: float | None = PRINCIPAL_POINT_MARGIN) -> None:
     """Refuse camera numbers that would make depth NaN, inf or 0: fx, fy (px) and baseline_m
     (m) finite, positive and within ``FOCAL_RANGE_PX`` / ``BASELINE_RANGE_M``, fx x baseline_m
     within ``FOCAL_BASELINE_RANGE``; cx, cy (px)
-    finite and, when the image size is given, at most ``PRINCIPAL_POINT_MARGIN`` image
-    sizes outside the image; width, height (px) >= 1. The one camera check of the CLI options, the
+    finite and, when the image size is given, at most ``principal_point_margin`` image
+    sizes outside the image (None: only within ``PRINCIPAL_POINT_LIMIT_PX``, for calibration
+    files, whose datasets may pair them with crops); width, height (px) >= 1. The one camera check of the CLI options, the
     calibration files and the explorer (None: not given, not checked).
 
     source: what the numbers came from, the message's prefix (a file name; "" for options).
@@ -139,14 +141,15 @@ def check_camera(fx: float, baseline_m: float, fy: float | None = None, cx: floa
         v = _number(value, names.get(key, key), where)
         if not math.isfinite(v):
             raise SVSError(f"{where}{names.get(key, key)} must be finite, got {value}")
-        if size is None and abs(v) > PRINCIPAL_POINT_LIMIT_PX:
+        margin = principal_point_margin
+        if (size is None or margin is None) and abs(v) > PRINCIPAL_POINT_LIMIT_PX:
             raise SVSError(f"{where}{names.get(key, key)} {v:g} px is not a plausible principal point "
                            f"(expected at most {PRINCIPAL_POINT_LIMIT_PX:g} px from the image's corner)")
-        if size is not None and not -PRINCIPAL_POINT_MARGIN * size <= v <= (1 + PRINCIPAL_POINT_MARGIN) * size:
-            lo, hi = -PRINCIPAL_POINT_MARGIN * size, (1 + PRINCIPAL_POINT_MARGIN) * size
+        if size is not None and margin is not None and not -margin * size <= v <= (1 + margin) * size:
+            lo, hi = -margin * size, (1 + margin) * size
             raise SVSError(f"{where}{names.get(key, key)} {v:g} px is not a plausible principal point "
                            f"for an image {size} px {'wide' if key == 'cx' else 'high'} (expected "
-                           f"{lo:g} to {hi:g} px: at most {PRINCIPAL_POINT_MARGIN:g} image sizes outside it)")
+                           f"{lo:g} to {hi:g} px: at most {margin:g} image sizes outside it)")
 
 
 def kitti_default_camera(width: int = KITTI_SIZE_WH[0], height: int = KITTI_SIZE_WH[1]) -> Camera:

@@ -65,7 +65,7 @@ def check_camera(cam: Camera, source: str) -> Camera:
     from svs_model.camera.pinhole import check_camera as check_numbers
 
     check_numbers(cam.fx, cam.baseline_m, fy=cam.fy, cx=cam.cx, cy=cam.cy, width=cam.width,
-                  height=cam.height, source=source)
+                  height=cam.height, source=source, principal_point_margin=None)
     return cam
 
 
