@@ -150,7 +150,7 @@ def test_backends_match_pytorch_fp32_on_a_synth_frame(backend, frame, pipes):
     for la, lb in zip(a.pyramid, b.pyramid, strict=True):
         assert la.shape == lb.shape
         assert np.abs(la - lb).max() < 1e-3 * max(1.0, float(np.abs(la).max()))
-    assert b.camera is None and b.mode == "svs" and b.net_size_wh == (320, 96)
+    assert b.camera_source == "assumed" and b.mode == "svs" and b.net_size_wh == (320, 96)  # no camera: the default
     flipped = np.ascontiguousarray(frame[:, ::-1])
     pair = fast.predict_batch([frame, flipped])  # OpenVINO compiles a second, batch-2 model
     np.testing.assert_allclose(pair[0].disparity_px, b.disparity_px, atol=1e-4)
