@@ -3,11 +3,14 @@ PY ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
+# The versions the project is tested on (a fresh install would take the newest in the
+# pyproject ranges); `pip install -e .` without it still works.
+CONSTRAINTS := constraints.txt
 ARGS ?=
 
 .PHONY: setup demo test test-slow test-browser lint bench train-recipe
 
-$(STAMP): pyproject.toml
+$(STAMP): pyproject.toml $(CONSTRAINTS)
 	@if [ "$$(id -u)" = "0" ] && ! ldconfig -p | grep -q libusb-1.0; then \
 		echo "installing libusb-1.0-0 (open3d needs it)"; \
 		(apt-get install -y -qq libusb-1.0-0 >/dev/null 2>&1 || \
@@ -15,9 +18,9 @@ $(STAMP): pyproject.toml
 	@test -x $(BIN)/python || $(PY) -m venv $(VENV)
 	$(BIN)/python -m pip install -q --upgrade pip
 	@# the CPU wheel of torch 2.13.0 (on this machine's disk); a bare range would pull a 7 GB CUDA build
-	$(BIN)/python -c 'import torch' 2>/dev/null || $(BIN)/python -m pip install -q 'torch==2.13.0'
+	$(BIN)/python -c 'import torch' 2>/dev/null || $(BIN)/python -m pip install -q -c $(CONSTRAINTS) 'torch==2.13.0'
 	@# the ONNX runtimes too, so the tests of the fast-inference backends run (not skip)
-	$(BIN)/python -m pip install -q -e '.[test,onnx,openvino]'
+	$(BIN)/python -m pip install -q -c $(CONSTRAINTS) -e '.[test,onnx,openvino]'
 	@touch $(STAMP)
 
 setup: $(STAMP)

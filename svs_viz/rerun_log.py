@@ -23,7 +23,7 @@ import socket
 import subprocess
 import sys
 import tempfile
-from collections.abc import Iterable, Iterator
+from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -32,6 +32,7 @@ import numpy as np
 from svs_model.errors import SVSError
 from svs_model.geometry import disparity_to_depth, point_cloud
 from svs_model.io_utils import atomic_path
+from svs_model.signals import exit_on_signals as _exit_on_signals
 from svs_viz.frames import GROUND_TRUTH, PRIMITIVE, SVS, FrameResult
 from svs_viz.panels import disparity_panel, entropy_panel, error_panel
 
@@ -247,30 +248,12 @@ def check_ports_free(host: str, web_port: int, grpc_port: int) -> None:
                            f"(e.g. {option} {other})")
 
 
-@contextlib.contextmanager
-def exit_on_signals(signals: tuple[str, ...] = ("SIGTERM", "SIGHUP")) -> Iterator[None]:
+def exit_on_signals(signals: tuple[str, ...] = ("SIGTERM", "SIGHUP")) -> contextlib.AbstractContextManager:
     """Within the block, SIGTERM / SIGHUP raise ``SystemExit(128 + signal number)`` (143 /
     129), so ``finally`` blocks and atexit handlers run: a plain SIGTERM would end the
     process without them and leave the viewer child and the temp folder behind. SIGINT
     already raises KeyboardInterrupt (exit 130). Main thread only; other threads no-op."""
-    import signal
-    import threading
-
-    def handler(signum, _frame):
-        print(f"stopping ({signal.Signals(signum).name})", file=sys.stderr)
-        raise SystemExit(128 + signum)
-
-    old = {}
-    if threading.current_thread() is threading.main_thread():
-        for name in signals:
-            if hasattr(signal, name):
-                sig = getattr(signal, name)
-                old[sig] = signal.signal(sig, handler)
-    try:
-        yield
-    finally:
-        for sig, previous in old.items():
-            signal.signal(sig, previous)
+    return _exit_on_signals(signals)
 
 
 def serve_rrd(rrd: Path, host: str = "127.0.0.1", web_port: int = 9090, grpc_port: int = 9876,

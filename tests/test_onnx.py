@@ -27,7 +27,17 @@ from svs_model.pipeline import load_pipeline
 
 onnx = pytest.importorskip("onnx")
 pytest.importorskip("onnxruntime")
-pytest.importorskip("openvino")
+# OpenVINO is a second, optional runtime: without it only its own tests skip, the ONNX
+# Runtime ones still run.
+try:
+    import openvino  # noqa: F401
+
+    HAS_OPENVINO = True
+except ImportError:
+    HAS_OPENVINO = False
+needs_openvino = pytest.mark.skipif(not HAS_OPENVINO, reason="openvino not installed (svs[openvino])")
+RUNTIMES = ["onnxruntime", pytest.param("openvino", marks=needs_openvino)]
+AVAILABLE_RUNTIMES = ("onnxruntime", "openvino") if HAS_OPENVINO else ("onnxruntime",)
 
 from svs_model.runtime import backends  # noqa: E402
 from svs_model.runtime.onnx_export import export_onnx, weights_digest  # noqa: E402
@@ -52,7 +62,7 @@ def pipes() -> dict:
     """The shipped tiny pipeline in each backend (the two ONNX ones share one export)."""
     if not (SHIPPED_DIR / TINY / "config.json").is_file():
         pytest.skip("no shipped tiny-e2e checkpoint")
-    return {backend: load_pipeline(TINY, backend=backend) for backend in ("torch", "onnxruntime", "openvino")}
+    return {backend: load_pipeline(TINY, backend=backend) for backend in ("torch", *AVAILABLE_RUNTIMES)}
 
 
 @pytest.fixture(scope="module")
@@ -134,7 +144,7 @@ def test_export_is_one_checked_graph_of_standard_operators(exported):
 
 
 @needs_shipped
-@pytest.mark.parametrize("backend", ["onnxruntime", "openvino"])
+@pytest.mark.parametrize("backend", RUNTIMES)
 def test_backends_match_pytorch_fp32_on_a_synth_frame(backend, frame, pipes):
     ref, fast = pipes["torch"], pipes[backend]
     assert fast.backend == backend and fast.runner is not None
@@ -177,6 +187,7 @@ def test_other_modes_and_batches_through_onnxruntime(frame, pipes):
 
 
 @needs_shipped
+@needs_openvino
 def test_user_file_is_run_and_must_match_the_checkpoint(exported, frame, pipes):
     pipe = load_pipeline(TINY, backend="openvino", onnx_path=str(exported))  # the exported weights
     assert pipe.runner.user_file is not None
@@ -212,7 +223,7 @@ def bigger(tmp_path_factory) -> Path:
 
 
 @needs_shipped
-@pytest.mark.parametrize("backend", ["onnxruntime", "openvino"])
+@pytest.mark.parametrize("backend", RUNTIMES)
 def test_mismatched_and_corrupt_files_are_refused(exported, bigger, tmp_path, backend):
     other_preset = _with_metadata(exported, tmp_path / "paper.onnx", preset="paper")
     with pytest.raises(SVSError, match=f"exported with preset paper .* but checkpoint {TINY} has tiny"):
@@ -331,7 +342,7 @@ def test_eval_and_the_viewers_export_take_the_backend(tmp_path, pipes, frame):
         assert b[key] == pytest.approx(a[key], rel=2e-3, abs=0.05), key  # D1 in percent, depth in m
     write_image_rgb(tmp_path / "frame.png", frame)
     result = CliRunner().invoke(app, ["export", str(tmp_path / "frame.png"), "--out", str(tmp_path / "c.ply"),
-                                      "--backend", "openvino"], catch_exceptions=False)
+                                      "--backend", AVAILABLE_RUNTIMES[-1]], catch_exceptions=False)
     assert result.exit_code == 0, result.output
     assert (tmp_path / "c.ply").stat().st_size > 1000
 
@@ -400,7 +411,7 @@ def test_cli_errors_are_one_line(cli_setup, tmp_path):
     export_onnx(SVSNet(get_preset("tiny")), other, verify=False)  # fresh random weights
     env.pop("PYTHONPATH")
     proc = subprocess.run([str(SVS), "predict", frame, "--out", str(tmp_path / "o"), "--checkpoint", str(ckpt),
-                           "--backend", "openvino", "--onnx", str(other)],
+                           "--backend", AVAILABLE_RUNTIMES[-1], "--onnx", str(other)],
                           capture_output=True, text=True, env=env, timeout=300)
     assert proc.returncode == 2 and len(proc.stderr.strip().splitlines()) == 1, proc.stderr
     assert "weights (sha256)" in proc.stderr and "export it again" in proc.stderr
@@ -412,7 +423,7 @@ def test_the_default_canonical_checkpoint_runs_in_both_runtimes(frame):
     """The default (a MobileNetV2 VSN in the canonical camera) exports and matches torch."""
     ref = load_pipeline(DEFAULT_CHECKPOINT)
     want = ref.predict(frame).disparity_px  # 640x192: the export size, one graph
-    for backend in ("onnxruntime", "openvino"):
+    for backend in AVAILABLE_RUNTIMES:
         pipe = load_pipeline(DEFAULT_CHECKPOINT, backend=backend)
         assert pipe.runner is not None
         got = pipe.predict(frame).disparity_px

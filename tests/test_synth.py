@@ -312,9 +312,7 @@ def test_write_sceneflow_layout(written):
 
 
 def test_written_layouts_load_through_the_readers(written):
-    kitti_raw = pytest.importorskip("svs_model.data.kitti_raw", reason="reader not written yet")
-    kitti_stereo = pytest.importorskip("svs_model.data.kitti_stereo", reason="reader not written yet")
-    sceneflow = pytest.importorskip("svs_model.data.sceneflow", reason="reader not written yet")
+    from svs_model.data import kitti_raw, kitti_stereo, sceneflow
 
     root, _ = written["kitti-raw"]
     raw = kitti_raw.KittiRawDataset(root, root / SPLIT_FILE, gt_depth="cam-z")  # camera z: the rendered depth

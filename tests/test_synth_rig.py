@@ -4,7 +4,6 @@ and every ground truth (depth, disparity, occlusion, LiDAR, road plane) follows 
 from __future__ import annotations
 
 import dataclasses
-import hashlib
 
 import cv2
 import numpy as np
@@ -34,40 +33,104 @@ GT_FIELDS = ("left", "right", "disparity_left", "disparity_right", "depth_left",
              "occluded_left", "obj_map", "lidar_points", "tr_velo_to_cam")
 
 
-def _digest(scene, fields=GT_FIELDS) -> str:
-    """sha256 (16 hex) of every array of a scene, with dtypes and shapes, and its camera."""
-    h = hashlib.sha256()
+def _fingerprint(scene, fields=GT_FIELDS) -> dict:
+    """Per array: (dtype, shape, finite count, mean and std of the finite values); and the
+    camera. Unlike a hash of the bytes these survive another numpy / OpenCV / CPU's float
+    rounding (compared within a tolerance), yet a change to the geometry moves them."""
+    out = {}
     for f in fields:
-        a = np.ascontiguousarray(getattr(scene, f))
-        h.update(f.encode())
-        h.update(str(a.dtype).encode())
-        h.update(str(a.shape).encode())
-        h.update(a.tobytes())
-    h.update(repr(sorted(scene.camera.to_dict().items())).encode())
-    return h.hexdigest()[:16]
+        a = np.asarray(getattr(scene, f))
+        v = a.astype(np.float64)
+        fv = v[np.isfinite(v)]
+        out[f] = (str(a.dtype), a.shape, int(fv.size), float(fv.mean()) if fv.size else 0.0,
+                  float(fv.std()) if fv.size else 0.0)
+    out["camera"] = dict(sorted(scene.camera.to_dict().items()))
+    return out
 
 
-# Made with the code before rigs existed (commit bac371d), numpy 2.4.6, x86-64 (AVX-512):
-#   mkdir -p /tmp/orig && git archive bac371d svs_model | tar -x -C /tmp/orig
-#   sed -n '/^GT_FIELDS/,/^BEFORE_RIGS/p' tests/test_synth_rig.py | head -n -1 > /tmp/orig/digest.py
-#   cd /tmp/orig && python -c "import hashlib, numpy as np; exec(open('digest.py').read()); \
-#     from svs_model.synth.scene import SynthOptions as S, render_scene as r; \
-#     print(_digest(r(0, 160, 48, 'driving', S())), _digest(r(5, 160, 48, 'flying', S())), \
-#           _digest(r(3, 200, 60, 'driving', S.exact())))"
-# A different numpy or CPU could change float rounding, and so these hashes, with no change
-# to SVS-Synth: re-make them from bac371d before suspecting the rig code.
+def _fingerprint_mismatches(got: dict, want: dict) -> list[str]:
+    """What differs beyond float rounding: a few pixels may flip at an edge (counts within
+    0.1 % + 2), means and standard deviations within 2e-3 of the spread, the camera within 1e-9."""
+    bad = []
+    for f, (dtype, shape, n, mean, std) in ((k, v) for k, v in want.items() if k != "camera"):
+        g_dtype, g_shape, g_n, g_mean, g_std = got[f]
+        rows_ok = g_shape[1:] == tuple(shape[1:]) and abs(g_shape[0] - shape[0]) <= 2 + 1e-3 * shape[0]
+        if g_dtype != dtype or not (g_shape == tuple(shape) or (f == "lidar_points" and rows_ok)):
+            bad.append(f"{f}: {g_dtype} {g_shape}, expected {dtype} {tuple(shape)}")
+        elif abs(g_n - n) > 2 + 1e-3 * n:
+            bad.append(f"{f}: {g_n} finite values, expected {n}")
+        elif abs(g_mean - mean) > 2e-3 * (std + 1e-6) or abs(g_std - std) > 2e-3 * (std + 1e-6):
+            bad.append(f"{f}: mean {g_mean:.6g} std {g_std:.6g}, expected {mean:.6g} {std:.6g}")
+    for k, v in want["camera"].items():
+        if got["camera"][k] != pytest.approx(v, rel=1e-9):
+            bad.append(f"camera {k}: {got['camera'][k]}, expected {v}")
+    return bad
+
+
+# ``_fingerprint`` of the three renders below made with the code before rigs existed (commit
+# bac371d; numpy 2.4.6, x86-64): ``mkdir -p /tmp/orig && git archive bac371d svs_model | tar
+# -x -C /tmp/orig``, then run ``_fingerprint(render_scene(*args))`` with /tmp/orig first on
+# PYTHONPATH. They match the current code within float rounding on any numpy / CPU.
 BEFORE_RIGS = [
-    ((0, 160, 48, "driving", SynthOptions()), "4fa67e0d2c91fb23"),
-    ((5, 160, 48, "flying", SynthOptions()), "ca324cd773c036c5"),
-    ((3, 200, 60, "driving", SynthOptions.exact()), "bc854cf6e355cd85"),
+    ((0, 160, 48, "driving", SynthOptions()), {
+        "left": ("uint8", (48, 160, 3), 23040, 80.99318576388889, 45.99568873694176),
+        "right": ("uint8", (48, 160, 3), 23040, 82.99418402777778, 49.38231627433966),
+        "disparity_left": ("float32", (48, 160), 7680, 4.560342092164016, 3.011399211734652),
+        "disparity_right": ("float32", (48, 160), 7680, 4.523747191651879, 3.0251712402612356),
+        "depth_left": ("float32", (48, 160), 7339, 17.912613010419488, 24.963468197600466),
+        "depth_right": ("float32", (48, 160), 7333, 17.929384692603172, 23.740151870948083),
+        "occluded_left": ("bool", (48, 160), 7680, 0.09856770833333334, 0.29808071928128504),
+        "obj_map": ("uint8", (48, 160), 7680, 0.68203125, 1.7129075059743997),
+        "lidar_points": ("float32", (70585, 4), 282340, 2.5481984882761894, 8.836906074420746),
+        "tr_velo_to_cam": ("float64", (4, 4), 16, -0.023291156546764058, 0.5043944607415055),
+        "camera": {"baseline_m": 0.5327254, "cx": 78.09057004830917, "cy": 21.689312, "fx": 92.95171658615136, "fy": 92.3568256, "height": 48, "width": 160},
+    }),
+    ((5, 160, 48, "flying", SynthOptions()), {
+        "left": ("uint8", (48, 160, 3), 23040, 59.366710069444444, 22.29094689903333),
+        "right": ("uint8", (48, 160, 3), 23040, 61.024652777777774, 22.87676260401694),
+        "disparity_left": ("float32", (48, 160), 7680, 5.54502728463461, 4.292108377091719),
+        "disparity_right": ("float32", (48, 160), 7680, 5.624464642256498, 4.301831388735383),
+        "depth_left": ("float32", (48, 160), 7680, 13.748651634342968, 6.432961484365587),
+        "depth_right": ("float32", (48, 160), 7680, 13.679323970184972, 6.594235776406374),
+        "occluded_left": ("bool", (48, 160), 7680, 0.11106770833333333, 0.31421596474226915),
+        "obj_map": ("uint8", (48, 160), 7680, 1.374609375, 2.4087311025715263),
+        "lidar_points": ("float32", (71168, 4), 284672, 2.883767408466261, 9.432631807031619),
+        "tr_velo_to_cam": ("float64", (4, 4), 16, -0.023291156546764058, 0.5043944607415055),
+        "camera": {"baseline_m": 0.5327254, "cx": 79.5, "cy": 23.5, "fx": 92.95171658615136, "fy": 92.95171658615136, "height": 48, "width": 160},
+    }),
+    ((3, 200, 60, "driving", SynthOptions.exact()), {
+        "left": ("uint8", (60, 200, 3), 36000, 71.20122222222223, 37.578028578406105),
+        "right": ("uint8", (60, 200, 3), 36000, 69.37758333333333, 36.657821853577325),
+        "disparity_left": ("float32", (60, 200), 12000, 6.341904594545563, 3.36295837818594),
+        "disparity_right": ("float32", (60, 200), 12000, 6.016546445647876, 3.0163075319335295),
+        "depth_left": ("float32", (60, 200), 12000, 17.138619940042496, 22.249031182438763),
+        "depth_right": ("float32", (60, 200), 12000, 17.600254020412763, 22.60588876367831),
+        "occluded_left": ("bool", (60, 200), 12000, 0.084, 0.2773878151613729),
+        "obj_map": ("uint8", (60, 200), 12000, 0.014916666666666667, 0.19797514925419862),
+        "lidar_points": ("float32", (70788, 4), 283152, 2.1317832851916534, 7.656869729664903),
+        "tr_velo_to_cam": ("float64", (4, 4), 16, -0.023291156546764058, 0.5043944607415055),
+        "camera": {"baseline_m": 0.5327254, "cx": 97.73821256038647, "cy": 27.23664, "fx": 116.1896457326892, "fy": 115.446032, "height": 60, "width": 200},
+    }),
 ]
 
 
 @pytest.mark.parametrize("args,expected", BEFORE_RIGS, ids=["driving", "flying", "driving-exact"])
-def test_kitti_rig_renders_are_bit_identical_to_before_rigs(args, expected):
+def test_kitti_rig_renders_match_the_renders_before_rigs(args, expected):
     scene = render_scene(*args)
-    assert _digest(scene) == expected
+    assert _fingerprint_mismatches(_fingerprint(scene), expected) == []
     assert scene.meta["rig_source"] == "kitti"
+
+
+def test_the_render_fingerprint_tells_a_changed_rig_apart():
+    """The tolerance is float rounding, not geometry: the same seed through a rig 1 cm higher,
+    or a principal point half a pixel off, no longer matches."""
+    seed, w, h, mode, opts = BEFORE_RIGS[0][0]
+    want = BEFORE_RIGS[0][1]
+    base = kitti_rig(w, h)
+    for changed in (dataclasses.replace(base, height_m=base.height_m + 0.01),
+                    dataclasses.replace(base, cy_px=base.cy_px + 0.5)):
+        scene = render_scene(seed, w, h, mode, dataclasses.replace(opts, rig=changed))
+        assert _fingerprint_mismatches(_fingerprint(scene), want) != []
 
 
 def test_explicit_kitti_rig_is_the_default_rig():
@@ -261,7 +324,7 @@ def test_bad_rigs_raise_svserror(tmp_path):
 
 
 def test_kitti2015_layout_writes_each_scenes_own_rig(tmp_path):
-    kitti_stereo = pytest.importorskip("svs_model.data.kitti_stereo", reason="reader not written yet")
+    from svs_model.data import kitti_stereo
     from svs_model.synth.write import scene_seed
 
     opts = SynthOptions(rig="varied", lidar=False)

@@ -115,10 +115,6 @@ def test_view_port_in_use_exits_2(folder):
 
 
 def test_missing_checkpoint_says_how_to_get_one(tmp_path, folder):
-    try:
-        import svs_model.pipeline  # noqa: F401
-    except ImportError as e:
-        pytest.skip(f"pipeline not importable: {e}")
     proc = subprocess.run([SVS_BIN, "export", str(folder / "000000.png"), "--out", str(tmp_path / "c.ply"),
                            "--checkpoint", str(tmp_path / "nope")], capture_output=True, text=True,
                           timeout=300)

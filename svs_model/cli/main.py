@@ -35,14 +35,10 @@ COMMANDS = [
     ("demo", "viz", "demo"),
 ]
 
+# Every command's module must import: a broken one fails `svs` loudly rather than
+# silently dropping its subcommand.
 for _name, _module, _func in COMMANDS:
-    try:
-        _mod = importlib.import_module(f"svs_model.cli.{_module}")
-    except ModuleNotFoundError as _e:  # a command whose module is not built yet
-        if _e.name != f"svs_model.cli.{_module}":
-            raise
-        continue
-    app.command(_name)(getattr(_mod, _func))
+    app.command(_name)(getattr(importlib.import_module(f"svs_model.cli.{_module}"), _func))
 
 
 def main() -> None:

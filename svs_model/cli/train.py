@@ -105,6 +105,16 @@ def train(
         if data is not None or vsn_from or smn_from or batchnorm or optimizer:
             raise SVSError("train recipe sets --data, --vsn-from, --smn-from, --optimizer and the VSN's "
                            "BatchNorm per stage; drop them")
+        per_stage = {"--photometric-weight": photometric_weight, "--proxy-filter": proxy_filter,
+                     "--crop-jitter": crop_jitter, "--real-repeat": real_repeat,
+                     "--sequence-balance/--no-sequence-balance": sequence_balance,
+                     "--proxy-cache": proxy_cache, "--synth-cache": synth_cache}
+        given = [k for k, v in per_stage.items() if v is not None]
+        if given:  # run_recipe takes none of them: they would be silently ignored
+            raise SVSError(f"{', '.join(given)} would be ignored: train recipe sets them per stage "
+                           "(train one stage to change them); drop them")
+        if gt_depth != "velo-x":
+            raise SVSError("--gt-depth would be ignored: no stage of a recipe reads KITTI's LiDAR; drop it")
         from svs_model.train.stages import run_recipe  # torch: after the option checks
 
         run_recipe(preset, out, root=roots[0] if roots else None, seed=seed, resume=resume, device=device,
@@ -118,6 +128,13 @@ def train(
         raise SVSError(f"--recipe-stage {recipe_stage!r}: not a {stage} stage of the {preset} recipe "
                        f"(choose one of {', '.join(names)})")
     chosen = recipe.stage(recipe_stage or stage, data)
+    from svs_model.train.preflight import check_stage_options
+
+    check_stage_options(replace(chosen, data=data or chosen.data), teacher=teacher, val_roots=val_root,
+                        imagenet=imagenet, vsn_from=vsn_from,
+                        real_only={"--proxy-filter": proxy_filter, "--real-repeat": real_repeat,
+                                   "--sequence-balance/--no-sequence-balance": sequence_balance,
+                                   "--proxy-cache": proxy_cache, "--synth-cache": synth_cache})
     stage_recipe = override(chosen, steps=steps, batch_size=batch_size, lr=lr, data=data,
                             optimizer=optimizer, photometric_weight=photometric_weight,
                             proxy_filter=proxy_filter, crop_jitter=crop_jitter,

@@ -43,6 +43,7 @@ from torch.utils.data import DataLoader, Dataset, DistributedSampler
 
 from svs_model.errors import SVSError
 from svs_model.io_utils import apply_default_mode, atomic_path
+from svs_model.signals import ignore_stop_signals
 from svs_model.train.recipes import OptimizerRecipe
 
 LAST = "last"
@@ -377,6 +378,16 @@ def resume_state_dir(out_dir: Path, warn: bool = True) -> Path:
     return found
 
 
+def read_state_meta(state_dir: Path) -> dict:
+    """state.json of a training state (no tensors read); {} when it cannot be read (the
+    loop's restore then says why)."""
+    try:
+        meta = json.loads((state_dir / STATE_JSON).read_text())
+    except (OSError, ValueError):
+        return {}
+    return meta if isinstance(meta, dict) else {}
+
+
 def read_training_state(state_dir: Path) -> tuple[dict[str, torch.Tensor], dict]:
     try:
         tensors = load_file(str(state_dir / STATE_TENSORS))
@@ -484,6 +495,7 @@ class LoopOptions:
     rerun_path: Path | None = None
     desc: str = "train"
     progress: bool = True
+    identity: dict | None = None  # what the run depends on (preflight.run_identity); --resume must match
 
 
 @dataclass
@@ -504,7 +516,7 @@ class StopRequest:
 
     def __init__(self):
         self.signum: int | None = None
-        self._old: dict = {}
+        self._installed = None
 
     def _handle(self, signum, _frame) -> None:
         import signal
@@ -516,21 +528,16 @@ class StopRequest:
               "training state (again to stop at once)", file=sys.stderr, flush=True)
 
     def __enter__(self) -> StopRequest:
-        import signal
-        import threading
+        from svs_model.signals import handling_signals
 
-        if threading.current_thread() is threading.main_thread():
-            for name in self.SIGNALS:
-                sig = getattr(signal, name)
-                self._old[sig] = signal.signal(sig, self._handle)
+        self._installed = handling_signals(self._handle, self.SIGNALS)
+        self._installed.__enter__()
         return self
 
     def __exit__(self, *exc) -> None:
-        import signal
-
-        for sig, old in self._old.items():
-            signal.signal(sig, old)
-        self._old.clear()
+        if self._installed is not None:
+            self._installed.__exit__(None, None, None)
+            self._installed = None
 
     def requested(self, info: DistInfo) -> bool:
         """Whether any rank was signalled (all ranks stop after the same step)."""
@@ -604,7 +611,7 @@ class _Trainer:
             "scaler": self.scaler.state_dict(), "rng": rng_state(),
             "data": {"epoch": self.step // self.batches_per_epoch,
                      "batch_in_epoch": self.step % self.batches_per_epoch},
-            "history": self.history,
+            "history": self.history, "run": self.opts.identity,
         }
         write_training_state(self.opts.out_dir, tensors, meta)
         self.write_history()
@@ -630,6 +637,9 @@ class _Trainer:
             if meta.get(key) != want:
                 raise SVSError(f"--resume: {state_dir} was written with {key} {meta.get(key)}, "
                                f"this run has {want}; resume with the same settings")
+        from svs_model.train.preflight import check_resume_identity
+
+        check_resume_identity(state_dir, meta.get("run"), self.opts.identity)
         model_sd = {k[len("model."):]: v for k, v in tensors.items() if k.startswith("model.")}
         try:
             self.state_module.load_state_dict(model_sd, strict=True)
@@ -658,6 +668,7 @@ class _Trainer:
             gen = torch.Generator().manual_seed(self.opts.seed * 1_000_003 + epoch)
             loader = DataLoader(self.dataset, batch_size=self.opts.batch_size, sampler=self.sampler,
                                 num_workers=self.opts.num_workers, drop_last=True, generator=gen,
+                                worker_init_fn=ignore_stop_signals if self.opts.num_workers else None,
                                 pin_memory=self.info.device.type == "cuda")
             yield from loader
             epoch, batch_in_epoch = epoch + 1, 0

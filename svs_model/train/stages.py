@@ -40,6 +40,7 @@ from svs_model.train.loop import (
     ensure_writable_dir,
     eval_mode,
     init_distributed,
+    read_state_meta,
     resume_state_dir,
     train_loop,
 )
@@ -51,6 +52,13 @@ from svs_model.train.losses import (
     view_synthesis_loss,
 )
 from svs_model.train.photometric import depth_hints_mask, reconstruction_loss, smoothness_loss
+from svs_model.train.preflight import (
+    check_real_stage,
+    check_recipe_inputs,
+    check_resume_identity,
+    locked_out_dir,
+    run_identity,
+)
 from svs_model.train.provenance import real_pairs_provenance, weights_record
 from svs_model.train.recipes import StageRecipe, get_recipe, override
 
@@ -288,6 +296,7 @@ def open_real_sources(run: StageRun, render_wh: tuple[int, int]):
     teacher = run.teacher if r.labels == "teacher" else None
     proxy_cache = run.proxy_cache or run.out_dir / "proxy-cache"
     known = r.known_camera
+    check_real_stage(real_roots(run.root), run.val_roots, teacher, known)
     real_train = open_real_pairs(run.root, "train", labels, proxy_cache, flip=r.flip_swap,
                                  balance=r.sequence_balance, teacher=teacher, known_camera=known)
     real_val = open_real_pairs(run.root, "val", labels, proxy_cache, teacher=teacher, known_camera=known)
@@ -314,17 +323,38 @@ def _root_record(root, data: str):
     return [str(p) for p in root] if isinstance(root, list) else str(root)
 
 
+def stage_identity(run: StageRun) -> dict:
+    """What this stage's result depends on beyond the seed (``preflight.run_identity``)."""
+    def paths(p):
+        if p is None:
+            return None
+        return [str(Path(x).resolve()) for x in p] if isinstance(p, list) else str(Path(p).resolve())
+
+    return run_identity(run.recipe.to_dict(), preset=run.preset, root=paths(run.root),
+                        teacher=paths(run.teacher), val_roots=paths(run.val_roots), vsn_from=run.vsn_from,
+                        smn_from=run.smn_from, imagenet=paths(run.imagenet), batchnorm=run.batchnorm,
+                        gt_depth=run.gt_depth)
+
+
 def run_stage(run: StageRun, info: DistInfo | None = None) -> Path:
-    """Train one stage and write its checkpoint; returns the checkpoint folder."""
+    """Train one stage and write its checkpoint; returns the checkpoint folder. The output
+    folder is locked for the run (``preflight.locked_out_dir``)."""
+    ensure_writable_dir(run.out_dir)
+    with locked_out_dir(run.out_dir):
+        return _run_stage(run, info)
+
+
+def _run_stage(run: StageRun, info: DistInfo | None = None) -> Path:
     r = run.recipe
     cfg = get_preset(run.preset)
     if run.batchnorm:
         if r.stage != "vsn":
             raise SVSError("--batchnorm applies to the vsn stage only")
         cfg = replace(cfg, vsn=replace(cfg.vsn, batchnorm=True))
-    ensure_writable_dir(run.out_dir)
+    identity = stage_identity(run)
     if run.resume:  # before the data is opened; the loop restores the state it names
-        resume_state_dir(run.out_dir, warn=False)
+        state_dir = resume_state_dir(run.out_dir, warn=False)
+        check_resume_identity(state_dir, read_state_meta(state_dir).get("run"), identity)
     info = info or init_distributed(run.device)
     model = build_model(run, cfg)
     render_wh = cfg.smn_size_wh
@@ -350,7 +380,7 @@ def run_stage(run: StageRun, info: DistInfo | None = None) -> Path:
                        log_every=r.log_every,
                        sample_every=r.sample_every if run.rerun_path else 0, grad_clip=r.grad_clip,
                        num_workers=workers, amp=run.amp, rerun_path=run.rerun_path, desc=r.name,
-                       progress=run.progress)
+                       progress=run.progress, identity=identity)
     t0 = time.perf_counter()
     result = train_loop(model, _trainable(model, r.stage), train_set, step_fn, opts, info,
                         sample_fn=make_sample_fn(r.stage))
@@ -411,10 +441,18 @@ def run_recipe(preset: str, out_dir: Path, root: Path | None = None, seed: int =
     """All stages of ``preset``'s recipe into OUT/<stage name>. With ``resume``, finished
     stages are skipped and the interrupted one continues from its OUT/runs/<name>/last.
     The ``real-pairs`` stages run only with ``real_roots`` (folders of rectified pairs)."""
+    ensure_writable_dir(out_dir)
+    with locked_out_dir(out_dir):
+        return _run_recipe(preset, out_dir, root, seed, resume, device, amp, rerun_path, steps, batch_size,
+                           lr, num_scenes, num_workers, progress, real_roots, ckpt_every, ckpt_minutes,
+                           teacher, val_roots, imagenet)
+
+
+def _run_recipe(preset, out_dir, root, seed, resume, device, amp, rerun_path, steps, batch_size, lr,
+                num_scenes, num_workers, progress, real_roots, ckpt_every, ckpt_minutes, teacher,
+                val_roots, imagenet) -> list[Path]:
     recipe = get_recipe(preset)
     cfg = get_preset(preset)
-    ensure_writable_dir(out_dir)
-    info = init_distributed(device)
     stages = [override(s, steps=steps, batch_size=batch_size, lr=lr) for s in recipe.stages
               if s.data != "real-pairs" or real_roots]
     if num_scenes is not None:
@@ -424,6 +462,8 @@ def run_recipe(preset: str, out_dir: Path, root: Path | None = None, seed: int =
         stages = [replace(s, ckpt_every=ckpt_every) for s in stages]
     if ckpt_minutes is not None:
         stages = [replace(s, ckpt_minutes=ckpt_minutes) for s in stages]
+    check_recipe_inputs(stages, real_roots=real_roots, teacher=teacher, val_roots=val_roots, imagenet=imagenet)
+    info = init_distributed(device)
     cache = root if root is not None else out_dir / "synth-cache"
     synth_stages = [s for s in stages if s.data in SYNTH_MODES]
     if info.is_main and synth_stages:

@@ -7,15 +7,14 @@ from __future__ import annotations
 import contextlib
 import errno
 import shutil
-import signal
 import socket
 import sys
 import tempfile
 import time
-from collections.abc import Iterator
 from pathlib import Path
 
 from svs_model.errors import SVSError
+from svs_model.signals import exit_on_signals
 
 TEMP_PREFIX = "svs-view-"
 
@@ -63,24 +62,10 @@ def make_temp_dir() -> Path:
     return Path(tempfile.mkdtemp(prefix=TEMP_PREFIX))
 
 
-@contextlib.contextmanager
-def stop_on_signals() -> Iterator[None]:
+def stop_on_signals() -> contextlib.AbstractContextManager:
     """SIGTERM and SIGHUP raise KeyboardInterrupt inside the block (as Ctrl+C does), so the
     ``finally`` clauses around it run and the process exits instead of dying mid-write."""
-
-    def handler(signum, _frame):
-        raise KeyboardInterrupt(signal.Signals(signum).name)
-
-    previous = {}
-    for sig in (signal.SIGTERM, getattr(signal, "SIGHUP", None)):
-        if sig is not None:
-            with contextlib.suppress(ValueError):   # not the main thread: leave them alone
-                previous[sig] = signal.signal(sig, handler)
-    try:
-        yield
-    finally:
-        for sig, old in previous.items():
-            signal.signal(sig, old)
+    return exit_on_signals(("SIGTERM", "SIGHUP"), exit_code=None, message=None)
 
 
 def serve_forever(server, temp_dirs: tuple[Path, ...] = ()) -> None:
