@@ -107,12 +107,21 @@ class SVSConfig:
         def tup(x: dict) -> dict:
             return {k: tuple(v) if isinstance(v, list) else v for k, v in x.items()}
 
+        from svs_model.config_checks import check_config
+
         try:
-            return cls(preset=d["preset"], vsn=VSNConfig(**tup(d["vsn"])),
-                       smn=SMNConfig(**tup(d["smn"])), smn_scale=int(d.get("smn_scale", 2)),
-                       canonical=bool(d.get("canonical", False)))
+            if not isinstance(d, dict) or not isinstance(d["vsn"], dict) or not isinstance(d["smn"], dict):
+                raise TypeError("config, vsn and smn must be JSON objects")
+            cfg = cls(preset=d["preset"], vsn=VSNConfig(**tup(d["vsn"])),
+                      smn=SMNConfig(**tup(d["smn"])), smn_scale=d.get("smn_scale", 2),
+                      canonical=d.get("canonical", False))
         except (KeyError, TypeError) as e:
             raise SVSError(f"model config is malformed ({e})") from None
+        try:  # types and ranges, in one place for every command (svs_model.config_checks)
+            check_config(cfg)
+        except SVSError as e:
+            raise SVSError(f"model config is malformed ({e})") from None
+        return cfg
 
 
 _TINY_VSN = VSNConfig(width=320, height=96, num_disparities=33, vgg_channels=(8, 16, 32, 48, 64),

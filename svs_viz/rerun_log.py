@@ -192,23 +192,64 @@ def new_recording(recording_id: str | None = None):
     return rr.RecordingStream(APP_ID, recording_id=recording_id)
 
 
+RRD_FLUSH_TIMEOUT_S = 600.0  # rerun's flush can wait forever once its file writer has died
+
+
+def _rerun_write_failure(failure: Exception | None, native_lines: list[str]) -> OSError | None:
+    """The OSError behind a failed .rrd write, from rerun's own log lines ("Failed to write:
+    No space left on device (os error 28)"), else from its exception; None when it wrote."""
+    import errno
+    import re
+
+    sink_lines = [line for line in native_lines if "re_log_encoding" in line or "re_sdk" in line]
+    for line in sink_lines:
+        m = re.search(r"\(os error (\d+)\)", line)
+        if m:
+            code = int(m.group(1))
+            return OSError(code, os.strerror(code))
+    if failure is not None or sink_lines:
+        return OSError(errno.EIO, f"rerun could not write the recording: {failure or sink_lines[0]}")
+    return None
+
+
 def write_rrd(results: Iterable[FrameResult], out: str | os.PathLike,
               settings: LogSettings = LogSettings(), has_gt: bool = True,
               has_right: bool = True, several_frames: bool = True) -> Path:
-    """Log ``results`` (frame 0, 1, ...) into ``out`` (.rrd), atomically. Returns ``out``."""
+    """Log ``results`` (frame 0, 1, ...) into ``out`` (.rrd), atomically. Returns ``out``.
+    A failed write (a full disk) is one SVSError naming ``out``: rerun's file writer runs in
+    its own thread and reports on the native stderr, which is held for the write (other
+    lines are passed on after it)."""
+    from svs_model.io_utils import captured_native_stderr
+
     out = Path(out)
     if out.suffix != ".rrd":
         raise SVSError(f"{out}: --rrd output must end in .rrd")
     with atomic_path(out) as tmp:
-        rec = new_recording()
-        rec.save(tmp, default_blueprint=blueprint(has_gt, has_right, several_frames))
-        _log_static(rec)
-        n = 0
-        for i, result in enumerate(results):
-            log_frame(rec, i, result, settings)
-            n += 1
-        rec.flush()
-        rec.disconnect()
+        native: list[str] = []
+        failure = None
+        try:
+            with captured_native_stderr() as native:
+                rec = new_recording()
+                rec.save(tmp, default_blueprint=blueprint(has_gt, has_right, several_frames))
+                _log_static(rec)
+                n = 0
+                for i, result in enumerate(results):
+                    log_frame(rec, i, result, settings)
+                    n += 1
+                try:
+                    rec.flush(timeout_sec=RRD_FLUSH_TIMEOUT_S)
+                    rec.disconnect()
+                except RuntimeError as e:  # "File-writer thread shut down prematurely"
+                    failure = e
+                    with contextlib.suppress(RuntimeError):
+                        rec.disconnect()  # rerun says it failed now, inside the capture
+        finally:
+            for line in native:
+                if "re_log_encoding" not in line and "re_sdk" not in line:
+                    print(line, file=sys.stderr)
+        error = _rerun_write_failure(failure, native)
+        if error is not None:
+            raise error  # atomic_path: one line naming ``out``, the temp file removed
         if n == 0:
             raise SVSError(f"{out}: no frames to log")
     return out

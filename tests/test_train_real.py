@@ -69,7 +69,7 @@ def test_recipe_runs_real_stages_only_with_real_roots(tmp_path, monkeypatch):
     assert [r[0] for r in ran] == ["tiny-vsn", "tiny-smn-match", "tiny-smn", "tiny-e2e"]
     assert ran[2][2].endswith("tiny-smn-match")
     ran.clear()
-    real = tmp_path / "pairs"
+    real = _pair_folder(tmp_path / "pairs")  # checked before the first stage: it must hold pairs
     stages_mod.run_recipe("tiny", tmp_path / "b", num_scenes=2, progress=False, real_roots=[real])
     names = [r[0] for r in ran]
     assert names[4:] == ["tiny-real-smn", "tiny-real-vsn", "tiny-real-e2e"]

@@ -83,6 +83,13 @@ def eval_model(
 
     scores = ev.evaluate(data, method, pipeline, caps=caps, crop=crop,
                          depth=dataset in ev.DEPTH_DATASETS, batch_size=batch_size, progress=f"eval {method}")
+    depth_frames = sum(scores.get(f"cap{c}", {}).get("n_frames", 0) for c in caps)
+    if depth_frames == 0 and not scores.get("n_pixels"):
+        from svs_model.errors import SVSError
+
+        where = "" if root is None else f"{root}: "
+        raise SVSError(f"{where}none of the {scores['n_frames']} frames has ground truth to score (--dataset "
+                       f"{dataset}: disparity maps such as disp_occ_0/, or LiDAR depth); nothing was scored")
     label = method if checkpoint is None or method in ev.OPENCV_METHODS else f"{method} ({checkpoint})"
     typer.echo(report.eval_markdown(label, scores, caps), nl=False)
     if json_out is not None:

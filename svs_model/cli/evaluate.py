@@ -29,9 +29,41 @@ def load_depth_npz(path: Path, what: str) -> dict:
     if magic not in (b"PK\x03\x04", b"PK\x05\x06"):  # an .npz is a zip archive
         raise SVSError(f"{path}: not an .npz archive (starts {magic!r}); expected an .npz of (H, W) "
                        "depth maps in metres keyed by frame id (np.savez)")
+    check_npz_sizes(path, what)
     try:
         with np.load(path, allow_pickle=False) as npz:
             return {key: npz[key] for key in npz.files}
+    except (ValueError, OSError, EOFError, zipfile.BadZipFile) as e:
+        raise SVSError(f"{path}: cannot read {what} .npz ({e})") from None
+
+
+def check_npz_sizes(path: Path, what: str) -> None:
+    """Every array of an .npz from its .npy header, before any is loaded: a depth map holds at
+    most ``max_image_pixels()`` values (a few MB of zip can expand to gigabytes)."""
+    import zipfile
+
+    import numpy as np
+
+    from svs_model.io_utils import max_image_pixels
+
+    limit = max_image_pixels()
+    try:
+        with zipfile.ZipFile(path) as zf:
+            for info in zf.infolist():
+                if not info.filename.endswith(".npy"):
+                    continue
+                with zf.open(info) as f:
+                    version = np.lib.format.read_magic(f)
+                    if version == (1, 0):
+                        shape, _, dtype = np.lib.format.read_array_header_1_0(f)
+                    else:
+                        shape, _, dtype = np.lib.format.read_array_header_2_0(f)
+                n = int(np.prod(shape, dtype=object))
+                if n > limit:
+                    dims = "x".join(map(str, shape))
+                    raise SVSError(f"{path}: {what} {info.filename[:-4]!r} is a {dims} array ({n} values, "
+                                   f"{n * dtype.itemsize / 1e9:.3g} GB); a depth map holds at most {limit} "
+                                   "(raise $SVS_MAX_IMAGE_PIXELS for larger images)")
     except (ValueError, OSError, EOFError, zipfile.BadZipFile) as e:
         raise SVSError(f"{path}: cannot read {what} .npz ({e})") from None
 

@@ -143,7 +143,13 @@ def evaluate_depth_frames(preds: Mapping[str, np.ndarray], gts: Mapping[str, np.
         if np.isnan(pred).any() or np.isneginf(pred).any():
             raise SVSError(f"prediction {frame_id!r}: contains NaN or -inf values "
                            "(+inf is allowed: zero disparity, scored as the cap's maximum)")
-        check_depth_array(f"ground truth {frame_id!r}", gts[frame_id])
+        if (pred < 0).any():
+            raise SVSError(f"prediction {frame_id!r}: {int((pred < 0).sum())} negative depths (min "
+                           f"{float(pred.min()):g} m); depth in metres is >= 0")
+        gt = check_depth_array(f"ground truth {frame_id!r}", gts[frame_id])
+        if (gt < 0).any():
+            raise SVSError(f"ground truth {frame_id!r}: {int((gt < 0).sum())} negative depths (min "
+                           f"{float(np.nanmin(gt)):g} m); depth in metres is >= 0, 0 = no measurement")
         try:
             per_image.append(depth_metrics(gts[frame_id], pred, min_depth, max_depth,
                                            crop=crop, median_scaling=median_scaling))
