@@ -31,28 +31,39 @@ def _median_ratio(a: np.ndarray, b: np.ndarray) -> float:
     return float(np.median(a[both] / b[both]))
 
 
-def _photo() -> np.ndarray:
-    """A real KITTI frame when the shared data is there, else an SVS-Synth street at KITTI's size."""
-    from svs_model.io_utils import read_image_rgb
-
-    frames = sorted(KITTI_LEFT.rglob("image_2/*_10.png")) if KITTI_LEFT.is_dir() else []
-    if frames:
-        return read_image_rgb(frames[0])
-    from svs_model.synth.scene import render_scene
-
-    return render_scene(10_000_123).left
+def kitti_frame_path(root: Path) -> Path:
+    """The left image of the shared KITTI 2015 frame: ``image_2/*_10.png`` in KITTI's own
+    layout, or ``<frame>/image_2.png`` in the per-frame one of ../shared/data/real."""
+    frames = sorted(root.glob("image_2/*_10.png")) + sorted(root.glob("*/image_2.png"))
+    assert frames, f"{root}: no KITTI 2015 left image (image_2/*_10.png or */image_2.png)"
+    return frames[0]
 
 
-def test_a_photo_and_its_centre_crop_give_the_same_depth(pipe):
-    img = _photo()
+def _centre_crop_ratio(pipe, img: np.ndarray) -> float:
+    """Median depth ratio of a centre crop (60 % x 75 %, its own intrinsics) to the photo."""
     h, w = img.shape[:2]
     cam = kitti_default_camera(w, h)
     x0, y0, cw, ch = w // 5, h // 8, 3 * w // 5, 3 * h // 4
     crop = np.ascontiguousarray(img[y0:y0 + ch, x0:x0 + cw])
     full = pipe.predict(img, camera=cam).depth_m[y0:y0 + ch, x0:x0 + cw]
     part = pipe.predict(crop, camera=cam.cropped(x0, y0, cw, ch)).depth_m
-    # measured 0.991 (the tiny checkpoints, which resize the whole photo: 1.27 - 1.29)
-    assert _median_ratio(part, full) == pytest.approx(1.0, abs=0.05)
+    return _median_ratio(part, full)
+
+
+@pytest.mark.skipif(not KITTI_LEFT.is_dir(), reason="the shared KITTI 2015 frame is not in ../shared")
+def test_the_kitti_frame_and_its_centre_crop_give_the_same_depth(pipe):
+    from svs_model.io_utils import read_image_rgb
+
+    ratio = _centre_crop_ratio(pipe, read_image_rgb(kitti_frame_path(KITTI_LEFT)))
+    # measured 0.977 (README, "Targets"; the tiny checkpoints, which resize the whole photo: 1.26 - 1.38)
+    assert ratio == pytest.approx(1.0, abs=0.05)
+
+
+def test_a_synth_street_and_its_centre_crop_give_the_same_depth(pipe):
+    from svs_model.synth.scene import render_scene
+
+    # measured 0.991 (the tiny checkpoints: 1.27 - 1.29)
+    assert _centre_crop_ratio(pipe, render_scene(10_000_123).left) == pytest.approx(1.0, abs=0.05)
 
 
 def test_one_scene_through_two_focal_lengths_gives_one_depth(pipe):
