@@ -126,6 +126,10 @@ def _calib_file(folder: Path) -> Path | None:
     return None
 
 
+class ShortSequencesError(SVSError):
+    """The ``val`` split is empty only because every sequence is too short to give one."""
+
+
 KITTI_ASPECT_TOLERANCE = 0.05  # KITTI 2012 / 2015 / raw frames: 1224-1242 x 370-376 px
 
 
@@ -178,13 +182,14 @@ class RealPairsDataset:
             self.sequences += [seq] * len(chosen)
         if not self.pairs:
             why = ""
-            if split == "val":
+            if split == "val" and by_seq:
                 longest = max(len(frames) for frames in by_seq.values())
                 why = (f": only sequences of at least {min_val_sequence} frames give val frames (their "
                        f"last {val_fraction:.0%}), and the longest here has {longest}")
             if known_camera:
                 why += " (only pairs with a calibration file or KITTI's frame shape count here)"
-            raise SVSError(f"real pairs: the {split!r} split of {', '.join(map(str, roots))} is empty{why}")
+            error = ShortSequencesError if split == "val" and by_seq else SVSError
+            raise error(f"real pairs: the {split!r} split of {', '.join(map(str, roots))} is empty{why}")
         check_pair_files(self.pairs)
         self.ids = [f"{p.sequence}/{p.left.stem}" for p in self.pairs]
         self._cameras: dict[tuple[Path, int, int], tuple[Camera, str]] = {}

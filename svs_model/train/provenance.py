@@ -12,8 +12,6 @@ import hashlib
 import os
 from pathlib import Path
 
-from svs_model.errors import SVSError
-
 
 def file_sha256(path: str | os.PathLike) -> str:
     h = hashlib.sha256()
@@ -25,14 +23,14 @@ def file_sha256(path: str | os.PathLike) -> str:
 
 def _relative_pairs(roots: list[Path], split: str, known_camera: bool = False) -> list[str]:
     """``<root folder name>/<left image path under the root>`` of every pair of ``split``."""
-    from svs_model.data.real_pairs import RealPairsDataset
+    from svs_model.data.real_pairs import RealPairsDataset, ShortSequencesError
 
     out = []
     for root in roots:
         try:
             ds = RealPairsDataset([root], split=split, known_camera=known_camera)
-        except SVSError:
-            continue  # a root too short for a held-out range has no val pairs
+        except ShortSequencesError:
+            continue  # a root too short for a held-out range has no val pairs (other errors stand)
         out += [f"{Path(root).name}/{p.left.relative_to(root).as_posix()}" for p in ds.pairs]
     return sorted(out)
 
