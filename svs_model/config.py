@@ -135,15 +135,22 @@ class SVSConfig:
                     raise SVSError(f"model config is malformed (it lacks {name + '.' if name else ''}{f.name})")
             return values
 
+        from svs_model.config_checks import check_config
+
         try:
             if not isinstance(d, dict):
                 raise SVSError("model config is malformed (not an object)")
             top = part(d, cls, "")
-            return cls(preset=d["preset"], vsn=VSNConfig(**part(d["vsn"], VSNConfig, "vsn")),
-                       smn=SMNConfig(**part(d["smn"], SMNConfig, "smn")),
-                       smn_scale=int(top["smn_scale"]), canonical=bool(top["canonical"]))
+            cfg = cls(preset=d["preset"], vsn=VSNConfig(**part(d["vsn"], VSNConfig, "vsn")),
+                      smn=SMNConfig(**part(d["smn"], SMNConfig, "smn")),
+                      smn_scale=top["smn_scale"], canonical=top["canonical"])
         except (KeyError, TypeError) as e:
             raise SVSError(f"model config is malformed ({e})") from None
+        try:  # types and ranges, in one place for every command (svs_model.config_checks)
+            check_config(cfg)
+        except SVSError as e:
+            raise SVSError(f"model config is malformed ({e})") from None
+        return cfg
 
 
 # The fields added after the first checkpoints were saved, and the value each meant for a

@@ -25,7 +25,7 @@ import socket
 import subprocess
 import sys
 import tempfile
-from collections.abc import Iterable, Iterator
+from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -34,6 +34,7 @@ import numpy as np
 from svs_model.errors import SVSError
 from svs_model.geometry import disparity_to_depth, point_cloud
 from svs_model.io_utils import atomic_path
+from svs_model.signals import exit_on_signals as _exit_on_signals
 from svs_viz.frames import GROUND_TRUTH, PRIMITIVE, SVS, FrameResult
 from svs_viz.panels import disparity_panel, entropy_panel, error_panel
 
@@ -194,23 +195,64 @@ def new_recording(recording_id: str | None = None):
     return rr.RecordingStream(APP_ID, recording_id=recording_id)
 
 
+RRD_FLUSH_TIMEOUT_S = 600.0  # rerun's flush can wait forever once its file writer has died
+
+
+def _rerun_write_failure(failure: Exception | None, native_lines: list[str]) -> OSError | None:
+    """The OSError behind a failed .rrd write, from rerun's own log lines ("Failed to write:
+    No space left on device (os error 28)"), else from its exception; None when it wrote."""
+    import errno
+    import re
+
+    sink_lines = [line for line in native_lines if "re_log_encoding" in line or "re_sdk" in line]
+    for line in sink_lines:
+        m = re.search(r"\(os error (\d+)\)", line)
+        if m:
+            code = int(m.group(1))
+            return OSError(code, os.strerror(code))
+    if failure is not None or sink_lines:
+        return OSError(errno.EIO, f"rerun could not write the recording: {failure or sink_lines[0]}")
+    return None
+
+
 def write_rrd(results: Iterable[FrameResult], out: str | os.PathLike,
               settings: LogSettings = LogSettings(), has_gt: bool = True,
               has_right: bool = True, several_frames: bool = True) -> Path:
-    """Log ``results`` (frame 0, 1, ...) into ``out`` (.rrd), atomically. Returns ``out``."""
+    """Log ``results`` (frame 0, 1, ...) into ``out`` (.rrd), atomically. Returns ``out``.
+    A failed write (a full disk) is one SVSError naming ``out``: rerun's file writer runs in
+    its own thread and reports on the native stderr, which is held for the write (other
+    lines are passed on after it)."""
+    from svs_model.io_utils import captured_native_stderr
+
     out = Path(out)
     if out.suffix != ".rrd":
         raise SVSError(f"{out}: --rrd output must end in .rrd")
     with atomic_path(out) as tmp:
-        rec = new_recording()
-        rec.save(tmp, default_blueprint=blueprint(has_gt, has_right, several_frames))
-        _log_static(rec)
-        n = 0
-        for i, result in enumerate(results):
-            log_frame(rec, i, result, settings)
-            n += 1
-        rec.flush()
-        rec.disconnect()
+        native: list[str] = []
+        failure = None
+        try:
+            with captured_native_stderr() as native:
+                rec = new_recording()
+                rec.save(tmp, default_blueprint=blueprint(has_gt, has_right, several_frames))
+                _log_static(rec)
+                n = 0
+                for i, result in enumerate(results):
+                    log_frame(rec, i, result, settings)
+                    n += 1
+                try:
+                    rec.flush(timeout_sec=RRD_FLUSH_TIMEOUT_S)
+                    rec.disconnect()
+                except RuntimeError as e:  # "File-writer thread shut down prematurely"
+                    failure = e
+                    with contextlib.suppress(RuntimeError):
+                        rec.disconnect()  # rerun says it failed now, inside the capture
+        finally:
+            for line in native:
+                if "re_log_encoding" not in line and "re_sdk" not in line:
+                    print(line, file=sys.stderr)
+        error = _rerun_write_failure(failure, native)
+        if error is not None:
+            raise error  # atomic_path: one line naming ``out``, the temp file removed
         if n == 0:
             raise SVSError(f"{out}: no frames to log")
     return out
@@ -250,30 +292,12 @@ def check_ports_free(host: str, web_port: int, grpc_port: int) -> None:
                            f"(e.g. {option} {other})")
 
 
-@contextlib.contextmanager
-def exit_on_signals(signals: tuple[str, ...] = ("SIGTERM", "SIGHUP")) -> Iterator[None]:
+def exit_on_signals(signals: tuple[str, ...] = ("SIGTERM", "SIGHUP")) -> contextlib.AbstractContextManager:
     """Within the block, SIGTERM / SIGHUP raise ``SystemExit(128 + signal number)`` (143 /
     129), so ``finally`` blocks and atexit handlers run: a plain SIGTERM would end the
     process without them and leave the viewer child and the temp folder behind. SIGINT
     already raises KeyboardInterrupt (exit 130). Main thread only; other threads no-op."""
-    import signal
-    import threading
-
-    def handler(signum, _frame):
-        print(f"stopping ({signal.Signals(signum).name})", file=sys.stderr)
-        raise SystemExit(128 + signum)
-
-    old = {}
-    if threading.current_thread() is threading.main_thread():
-        for name in signals:
-            if hasattr(signal, name):
-                sig = getattr(signal, name)
-                old[sig] = signal.signal(sig, handler)
-    try:
-        yield
-    finally:
-        for sig, previous in old.items():
-            signal.signal(sig, previous)
+    return _exit_on_signals(signals)
 
 
 def serve_rrd(rrd: Path, host: str = "127.0.0.1", web_port: int = 9090, grpc_port: int = 9876,
