@@ -184,7 +184,7 @@ MALFORMED = {
     "D 0": (lambda c: c["vsn"].update(num_disparities=0), "vsn.num_disparities"),
     "canonical 'yes'": (lambda c: c.update(canonical="yes"), "canonical"),
     "top 'mlp'": (lambda c: c["vsn"].update(top="mlp"), "vsn.top"),
-    "vsn a list": (lambda c: c.update(vsn=[1, 2]), "JSON objects"),
+    "vsn a list": (lambda c: c.update(vsn=[1, 2]), "vsn must be an object"),
 }
 
 
@@ -456,7 +456,7 @@ def test_the_mobile_recipe_checks_every_stages_inputs_before_stage_1(tmp_path, m
     teacher = tmp_path / "teacher"
     root = _drive(tmp_path / "pairs" / "drive", 8, teacher)
     common = dict(steps=1, batch_size=1, num_scenes=1, progress=False, device="cpu", num_workers=0)
-    with pytest.raises(SVSError, match="mobile-real-vsn starts the VSN encoder from ImageNet: give --imagenet"):
+    with pytest.raises(SVSError, match="mobile-real-vsn starts a MobileNetV2 encoder from ImageNet: give --imagenet"):
         stages.run_recipe("mobile", tmp_path / "a", real_roots=[root], teacher=teacher, **common)
     with pytest.raises(SVSError, match="mobile-real-smn trains on teacher labels: give --teacher"):
         stages.run_recipe("mobile", tmp_path / "b", real_roots=[root], imagenet=tmp_path / "x.tflite", **common)

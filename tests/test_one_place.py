@@ -39,7 +39,7 @@ def _literals(path: Path):
 
 
 def test_the_kitti_camera_is_written_once():
-    home = ROOT / "svs_model" / "camera.py"
+    home = ROOT / "svs_model" / "camera" / "pinhole.py"  # the numbers live in the Camera module
     copies = []
     for path in SOURCES:
         if path == home:

@@ -152,7 +152,7 @@ def check_teacher_labels(pairs: list, teacher: Path, what: str = "training pairs
     ``TEACHER_SAMPLE`` left maps decoded, which must not all be empty. SVSError when the
     folder labels none of the pairs (the stage would silently train on SGBM proxies)."""
     from svs_model.io_utils import check_image_file, read_kitti_disparity
-    from svs_model.train.teacher_labels import teacher_files
+    from svs_model.data.teacher_labels import teacher_files
 
     labelled = []
     for p in pairs:
@@ -220,10 +220,10 @@ def check_stage_options(stage, *, teacher: Path | None, val_roots: list | None, 
         if value is not None and not real:
             raise _ignored(option, f"{stage.name} trains on {stage.data}; it acts on --data real-pairs only")
     if imagenet is not None:
-        if not (stage.stage == "vsn" and stage.imagenet_init):
-            raise _ignored("--imagenet", f"{stage.name} does not start a MobileNetV2 VSN from ImageNet "
-                           "(only the vsn stage of preset mobile does)")
-        if vsn_from is not None:
+        if not (stage.stage in ("vsn", "smn") and stage.imagenet_init):
+            raise _ignored("--imagenet", f"{stage.name} does not start a MobileNetV2 encoder from ImageNet "
+                           "(the vsn stages of presets mobile / mobile2 and the smn stage of mobile2 do)")
+        if stage.stage == "vsn" and vsn_from is not None:
             raise _ignored("--imagenet", "--vsn-from gives the VSN's initial weights")
 
 
@@ -242,11 +242,12 @@ def check_recipe_inputs(stages: list, *, real_roots: list[Path] | None, teacher:
                        + ("" if real else " (the real-photo stages run only with --real)"))
     if val_roots and not real:
         raise _ignored("--val-root", "no stage of this recipe trains on real pairs (give --real)")
-    needs_imagenet = [s.name for s in stages if s.stage == "vsn" and s.imagenet_init and s.vsn_from is None]
+    needs_imagenet = [s.name for s in stages if s.imagenet_init and (
+        (s.stage == "vsn" and s.vsn_from is None) or (s.stage == "smn" and s.smn_from is None))]
     if imagenet is not None and not needs_imagenet:
-        raise _ignored("--imagenet", "no stage of this recipe starts a MobileNetV2 VSN from ImageNet")
+        raise _ignored("--imagenet", "no stage of this recipe starts a MobileNetV2 encoder from ImageNet")
     if needs_imagenet and imagenet is None:
-        raise SVSError(f"{needs_imagenet[0]} starts the VSN encoder from ImageNet: give --imagenet FILE "
+        raise SVSError(f"{needs_imagenet[0]} starts a MobileNetV2 encoder from ImageNet: give --imagenet FILE "
                        "(the MobileNetV2 1.0 TFLite file, docs/data.md)")
     if any(s.labels == "teacher" for s in real) and teacher is None:
         name = next(s.name for s in real if s.labels == "teacher")
