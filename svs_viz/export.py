@@ -130,7 +130,7 @@ def read_glb(path: str | os.PathLike) -> tuple[np.ndarray | None, np.ndarray | N
     """The first mesh primitive of a binary glTF: positions (N, 3) float32 and triangles
     (M, 3) int32, or (None, None) when the file is not a complete .glb (truncated, a
     length that disagrees with the header, a buffer shorter than its views). Reads the
-    buffer from the BIN chunk or, as open3d writes it, from a base64 data URI."""
+    buffer from the BIN chunk (``svs_viz.glb``) or, as open3d writes it, from a base64 data URI."""
     import base64
     import json
     import struct
@@ -287,33 +287,30 @@ def depth_mesh(depth_m: np.ndarray, camera: Camera, image_rgb: np.ndarray,
 
 
 def write_mesh(path: str | os.PathLike, mesh: Mesh) -> Path:
-    """Write ``mesh`` as a binary glTF (.glb) through open3d, atomically, in glTF's axes
-    (see the module docstring), per-vertex colours. Returns the path."""
+    """Write ``mesh`` as a binary glTF (.glb, BIN chunk: ``svs_viz.glb``), atomically, in
+    glTF's axes (see the module docstring), per-vertex colours and normals. Returns the path."""
     import open3d as o3d
+
+    from svs_viz.glb import glb_bytes
 
     path = Path(path)
     if path.suffix.lower() not in MESH_SUFFIXES:
         raise SVSError(f"{path}: a mesh is written as .glb")
     if len(mesh) == 0:
         raise SVSError(f"{path}: the mesh is empty (no pixel within the depth cap)")
-    m = o3d.geometry.TriangleMesh()
-    m.vertices = o3d.utility.Vector3dVector((mesh.vertices * OPENCV_TO_GLTF).astype(np.float64))
+    vertices = (mesh.vertices * OPENCV_TO_GLTF).astype(np.float32)
+    m = o3d.geometry.TriangleMesh()   # open3d computes the area-weighted vertex normals
+    m.vertices = o3d.utility.Vector3dVector(vertices.astype(np.float64))
     m.triangles = o3d.utility.Vector3iVector(mesh.triangles.astype(np.int32))
-    m.vertex_colors = o3d.utility.Vector3dVector(mesh.colours.astype(np.float64) / 255.0)
     m.compute_vertex_normals()
+    data = glb_bytes(vertices, mesh.triangles, mesh.colours, np.asarray(m.vertex_normals))
     with atomic_path(path) as tmp:
-        # atomic_path's temp name must keep the suffix: open3d picks the format from it
-        with captured_native_stderr():
-            ok = o3d.io.write_triangle_mesh(str(tmp), m, write_ascii=False, compressed=False,
-                                            write_vertex_normals=True, write_vertex_colors=True,
-                                            print_progress=False)
-        _check_written(path, tmp, ok, "mesh")  # its True is no proof (see write_cloud)
+        tmp.write_bytes(data)   # an OSError (a full disk) is atomic_path's one-line error
         positions, triangles = read_glb(tmp)
-        # glTF stores float32 positions: compare with the float32 of what was written
         same = (positions is not None and positions.shape == (len(mesh.vertices), 3)
                 and triangles.shape == mesh.triangles.shape
                 and np.array_equal(triangles, mesh.triangles)
-                and np.array_equal(positions, np.asarray(m.vertices).astype(np.float32)))
+                and np.array_equal(positions, vertices))
         if not same:
             raise SVSError(f"{path}: the written mesh does not read back as written "
                            f"({_disk_hint(path) or 'a damaged file'})")

@@ -27,7 +27,7 @@ from svs_model.io_utils import (
 )
 from svs_model.prediction import Prediction
 
-GT_SUFFIXES = (".png", ".pfm", ".npy")
+GT_SUFFIXES = (".png", ".pfm", ".npy", ".bin")
 
 # Method names as the viewers show them, in dropdown order.
 SVS = "SVS"
@@ -198,6 +198,8 @@ def discover_frames(inputs: Path, right: Path | None = None, gt: Path | None = N
             right = inputs / "image_03" / "data"
         date_calib = inputs.parent / "calib_cam_to_cam.txt"
         calib = date_calib if date_calib.is_file() else None
+        if gt is None and (inputs / "velodyne_points" / "data").is_dir():
+            gt = inputs / "velodyne_points" / "data"   # the drive's own LiDAR scans
     else:
         left_dir = inputs
     for opt, p in (("--right", right), ("--gt", gt)):
@@ -239,13 +241,55 @@ def resolve_camera(spec: CameraSpec, width: int, height: int, auto_calib: Path |
 
 # ---------------------------------------------------------------- loading
 
-def read_gt(path: Path, camera: Camera, width: int, height: int) -> tuple[np.ndarray, np.ndarray]:
+def lidar_calib(calib: Path) -> dict:
+    """The projection of a KITTI Velodyne scan: an object-format calib.txt (P2, R0_rect,
+    Tr_velo_to_cam), a KITTI raw calib_cam_to_cam.txt (calib_velo_to_cam.txt beside it) or
+    the date folder holding both."""
+    from svs_model.data.calib import read_key_values, read_kitti_object_calib, read_kitti_raw_calib
+
+    calib = Path(calib)
+    if calib.is_file() and "Tr_velo_to_cam" in read_key_values(calib):
+        return read_kitti_object_calib(calib)
+    return read_kitti_raw_calib(calib)
+
+
+def lidar_gt(scan: Path, calib: Path, camera: Camera, width: int, height: int,
+             ) -> tuple[np.ndarray, np.ndarray]:
+    """(disparity px (H, W) float32, valid (H, W) bool) of a KITTI Velodyne scan (.bin)
+    projected into the rectified left image with ``calib`` (``lidar_calib``): each point's
+    camera-2 z (the depth a disparity stands for), converted with ``camera``'s fx x
+    baseline. The calibration's image size (``S_rect_02``, else the camera's) must be the
+    image's; else SVSError."""
+    from svs_model.data.kitti_raw import read_velodyne, velodyne_depth
+
+    cal = lidar_calib(calib)
+    size = cal.get("image_size_wh") or (width, height)
+    if tuple(size) != (width, height):
+        raise SVSError(f"{calib}: the calibration is for {size[0]}x{size[1]} images, the image "
+                       f"is {width}x{height}")
+    depth = velodyne_depth(read_velodyne(scan), cal, width, height, axis="cam-z")
+    valid = depth > 0
+    if not valid.any():
+        raise SVSError(f"{scan}: no LiDAR point falls inside the {width}x{height} image with "
+                       f"{Path(calib).name} (another frame's scan or calibration?)")
+    disp = np.where(valid, camera.fx * camera.baseline_m / np.where(valid, depth, 1.0), 0.0)
+    return disp.astype(np.float32), valid
+
+
+def read_gt(path: Path, camera: Camera, width: int, height: int,
+            calib: Path | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Ground truth as disparity in pixels of a ``width`` x ``height`` image.
 
     .png: KITTI 16-bit disparity; .pfm: disparity (inf/NaN/<=0 = unknown); .npy: depth in
-    metres (converted with ``camera``). Returns (disparity_px (H, W) float32, valid (H, W) bool).
+    metres (converted with ``camera``); .bin: a KITTI Velodyne scan, projected with
+    ``calib`` (``lidar_gt``). Returns (disparity_px (H, W) float32, valid (H, W) bool).
     """
     suffix = path.suffix.lower()
+    if suffix == ".bin":
+        if calib is None:
+            raise SVSError(f"{path}: a Velodyne scan needs its KITTI calibration (--calib, or a "
+                           "KITTI raw drive folder)")
+        return lidar_gt(path, calib, camera, width, height)
     if suffix == ".png":
         disp, valid = read_kitti_disparity(path)
     elif suffix == ".pfm":
@@ -263,7 +307,8 @@ def read_gt(path: Path, camera: Camera, width: int, height: int) -> tuple[np.nda
         disp = depth_to_disparity(depth, cam.fx, cam.baseline_m)
         valid = disp > 0
     else:
-        raise SVSError(f"{path}: ground truth must be .png (KITTI disparity), .pfm or .npy (depth m)")
+        raise SVSError(f"{path}: ground truth must be .png (KITTI disparity), .pfm, .npy (depth m) "
+                       "or .bin (KITTI Velodyne, with its calibration)")
     if disp.shape != (height, width):
         print(f"warning: {path}: ground truth is {disp.shape[1]}x{disp.shape[0]}, the image "
               f"{width}x{height}; resized (nearest, disparity scaled by the width ratio)",
@@ -289,7 +334,7 @@ def load_frame(source: FrameSource, camera_spec: CameraSpec) -> Frame:
             right = cv2.resize(right, (w, h), interpolation=cv2.INTER_AREA)
     gt = valid = None
     if source.gt is not None:
-        gt, valid = read_gt(source.gt, camera, w, h)
+        gt, valid = read_gt(source.gt, camera, w, h, source.calib or camera_spec.calib)
     return Frame(source.name, image, camera, right, gt, valid)
 
 

@@ -56,6 +56,9 @@ class LogSettings:
     point_stride: int = 2
 
 
+GT_POINTS_RGB = (0, 220, 90)
+
+
 def blueprint(has_gt: bool = True, has_right: bool = True, several_frames: bool = True):
     """Default layout: 2D panels on the left, tensor + 3D + metrics on the right. The
     metrics are a table of the frame shown; curves over frames only with several frames."""
@@ -176,6 +179,13 @@ def log_frame(rec, index: int, result: FrameResult, settings: LogSettings) -> No
     pts, cols, _ = point_cloud(depth, frame.camera, frame.image, depth_cap_m=settings.depth_cap_m,
                                stride=settings.point_stride)
     rec.log("world/points", rr.Points3D(pts, colors=cols, radii=rr.Radius.ui_points(1.5)))
+    if GROUND_TRUTH in result.disparities:
+        # the ground truth as its own entity: LiDAR (or GT disparity) points, green
+        gt_depth = result.depth_m(GROUND_TRUTH)
+        gpts, _, _ = point_cloud(np.where(np.isfinite(gt_depth), gt_depth, 0.0), frame.camera,
+                                 frame.image, depth_cap_m=settings.depth_cap_m, stride=1)
+        rec.log("world/ground_truth", rr.Points3D(gpts, colors=GT_POINTS_RGB,
+                                                  radii=rr.Radius.ui_points(2.0)))
 
 
 def _log_static(rec) -> None:

@@ -134,23 +134,28 @@ def test_the_writers_true_is_not_trusted(tmp_path, monkeypatch, suffix):
 
     from svs_viz.export import write_cloud, write_mesh
 
-    name = "write_triangle_mesh" if suffix == ".glb" else "write_point_cloud"
-    real = getattr(o3d.io, name)
+    if suffix == ".glb":   # svs_viz.glb writes the mesh: its bytes cut short
+        import svs_viz.glb as glb
 
-    def truncating(path, *args, **kwargs):
-        assert real(path, *args, **kwargs)
-        data = Path(path).read_bytes()
-        Path(path).write_bytes(data[: len(data) * 2 // 3])
-        return True
+        real_bytes = glb.glb_bytes
+        monkeypatch.setattr(glb, "glb_bytes", lambda *a, **k: (lambda d: d[: len(d) * 2 // 3])(real_bytes(*a, **k)))
+    else:
+        real = o3d.io.write_point_cloud
 
-    monkeypatch.setattr(o3d.io, name, truncating)
+        def truncating(path, *args, **kwargs):
+            assert real(path, *args, **kwargs)
+            data = Path(path).read_bytes()
+            Path(path).write_bytes(data[: len(data) * 2 // 3])
+            return True
+
+        monkeypatch.setattr(o3d.io, "write_point_cloud", truncating)
     with pytest.raises(SVSError, match="does not read back as written"):
         (write_mesh(tmp_path / "m.glb", _mesh()) if suffix == ".glb"
          else write_cloud(tmp_path / f"c{suffix}", _cloud(2000)))
     assert list(tmp_path.iterdir()) == []
 
 
-def test_read_glb_reads_what_open3d_wrote(tmp_path):
+def test_read_glb_reads_what_write_mesh_wrote(tmp_path):
     from svs_viz.export import read_glb, write_mesh
 
     mesh = _mesh()

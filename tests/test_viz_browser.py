@@ -122,8 +122,8 @@ def test_two_visitors_upload_at_the_same_moment(served, browser, tmp_path):
     (pa, sa), (pb, sb) = _open(browser, served), _open(browser, served)
     for page in (pa, pb):
         page.get_by_role("tab", name="Upload").first.click()
-    _upload(pa, sa.upload_image, paths[0])
-    _upload(pb, sb.upload_image, paths[1])
+    _upload(pa, sa.ui.upload.upload_image, paths[0])
+    _upload(pb, sb.ui.upload.upload_image, paths[1])
     assert _wait_until(lambda: len(served.uploads.of(sa.state.client_id)) == 1
                        and len(served.uploads.of(sb.state.client_id)) == 1, 90)
     assert served.queue.join(90)
@@ -142,15 +142,15 @@ def test_two_visitors_upload_at_the_same_moment(served, browser, tmp_path):
 
 def test_switching_the_checkpoint_changes_the_depth(served, browser):
     page, s = _open(browser, served)
-    depth0 = s.panels["depth"].image.copy()
+    depth0 = s.ui.maps.panels["depth"].image.copy()
     disp0 = s.result.disparities[SVS].copy()
     page.get_by_role("tab", name="Frame").first.click()
     # the checkpoint dropdown is a Mantine select: open it and pick the other name
     page.locator("input[value='fake-a']").first.click()
     page.get_by_role("option", name="fake-b").first.click()
-    assert _wait_until(lambda: s.state.model == "fake-b" and "re-run in" in s.status_md.content)
+    assert _wait_until(lambda: s.state.model == "fake-b" and "re-run in" in s.ui.header.status_md.content)
     np.testing.assert_allclose(s.result.disparities[SVS], disp0 * 0.5, rtol=1e-5)
-    assert not np.array_equal(depth0, s.panels["depth"].image)
+    assert not np.array_equal(depth0, s.ui.maps.panels["depth"].image)
     page.get_by_text("checkpoint fake-b").first.wait_for(timeout=20_000)
     page.context.close()
 
@@ -161,16 +161,16 @@ def test_keys_in_controls_do_not_move_the_camera_and_maps_are_clickable(served, 
     client = served.server.get_clients()[s.state.client_id]
     before = np.array(client.camera.position)
     page.get_by_role("tab", name="Maps").first.click()
-    channel0 = s.channel.value
+    channel0 = s.ui.maps.channel.value
     slider = page.get_by_role("slider").nth(0)
     for i in range(page.get_by_role("slider").count()):   # the disparity-channel slider
         slider = page.get_by_role("slider").nth(i)
-        if slider.get_attribute("aria-valuemax") == str(s.channel.max):
+        if slider.get_attribute("aria-valuemax") == str(s.ui.maps.channel.max):
             break
     slider.focus()
     for _ in range(6):
         page.keyboard.press("ArrowRight")
-    assert _wait_until(lambda: s.channel.value == channel0 + 6)
+    assert _wait_until(lambda: s.ui.maps.channel.value == channel0 + 6)
     page.wait_for_timeout(1500)
     np.testing.assert_allclose(np.array(client.camera.position), before, atol=1e-6)
     # a click on the depth map picks its pixel
@@ -190,11 +190,11 @@ def test_png_bomb_is_refused_and_memory_stays_flat(served, browser, tmp_path):
     page, s = _open(browser, served)
     page.get_by_role("tab", name="Upload").first.click()
     rss0 = _rss_mb()
-    _upload(page, s.upload_right, bomb)
-    _upload(page, s.upload_image, bomb)
-    assert _wait_until(lambda: s.upload_md.content.count("20000x20000") >= 1, 60)
+    _upload(page, s.ui.upload.upload_right, bomb)
+    _upload(page, s.ui.upload.upload_image, bomb)
+    assert _wait_until(lambda: s.ui.upload.upload_md.content.count("20000x20000") >= 1, 60)
     assert served.queue.join(60)
-    assert "nothing was decoded" in s.upload_md.content
+    assert "nothing was decoded" in s.ui.upload.upload_md.content
     assert _rss_mb() - rss0 < 300
     assert s.state.pending_right is None and served.uploads.of(s.state.client_id) == []
     page.get_by_text(re.compile("20000x20000")).first.wait_for(timeout=20_000)

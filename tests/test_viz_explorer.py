@@ -54,9 +54,9 @@ def two_tabs(tmp_path):
 def test_uploads_and_pending_state_belong_to_their_tab(two_tabs):
     app, a, b = two_tabs
     # b types a camera and uploads a right view; neither may reach a's upload
-    b.fx_text.value, b.baseline_text.value = "500", "0.3"
+    b.ui.upload.fx_text.value, b.ui.upload.baseline_text.value = "500", "0.3"
     b.state.pending_right = ("r.png", textured_image(50, 60))
-    key = a.add_upload("mine.png", _png(textured_image(120, 400, seed=1)))
+    key = a.uploads.add_upload("mine.png", _png(textured_image(120, 400, seed=1)))
     assert key in a.frame_keys and key not in b.frame_keys
     assert a.result.frame.right is None                        # b's right view stayed b's
     assert a.result.frame.camera.fx == pytest.approx(kitti_default_camera(400, 120).fx)
@@ -65,11 +65,11 @@ def test_uploads_and_pending_state_belong_to_their_tab(two_tabs):
     # a's calibration goes with a's next image only, then is forgotten
     a.state.calibration = ("cam.json", b'{"fx": 600, "fy": 600, "cx": 200, "cy": 60, "width": 400, "height": 120, '
                                      b'"baseline_m": 0.2}')
-    a.add_upload("second.png", _png(textured_image(120, 400, seed=2)))
+    a.uploads.add_upload("second.png", _png(textured_image(120, 400, seed=2)))
     cam = a.result.frame.camera
     assert (cam.fx, cam.baseline_m) == (pytest.approx(600.0), pytest.approx(0.2))
     assert a.state.calibration is None
-    a.add_upload("third.png", _png(textured_image(120, 400, seed=3)))
+    a.uploads.add_upload("third.png", _png(textured_image(120, 400, seed=3)))
     assert a.result.frame.camera.baseline_m == pytest.approx(kitti_default_camera(400, 120).baseline_m)
     # a tab that closes takes its uploads with it (no shared view)
     app._disconnect(type("C", (), {"client_id": 1})())
@@ -78,7 +78,7 @@ def test_uploads_and_pending_state_belong_to_their_tab(two_tabs):
 
 def test_shared_uploads_only_with_the_flag_and_when_asked(two_tabs):
     app, a, b = two_tabs
-    key = a.add_upload("mine.png", _png(textured_image(120, 400, seed=1)))
+    key = a.uploads.add_upload("mine.png", _png(textured_image(120, 400, seed=1)))
     b.state.show_shared = True
     assert key not in b.frame_keys          # the server was not started with a shared view
     app.uploads.shared = True
@@ -91,12 +91,12 @@ def test_upload_count_and_bytes_are_bounded(two_tabs):
     app, a, _ = two_tabs
     app.uploads.max_per_visitor = 2
     for i in range(2):
-        a.add_upload(f"u{i}.png", _png(textured_image(64, 200, seed=i)))
+        a.uploads.add_upload(f"u{i}.png", _png(textured_image(64, 200, seed=i)))
     with pytest.raises(SVSError, match="at most 2 uploads per tab"):
-        a.add_upload("u3.png", _png(textured_image(64, 200, seed=3)))
+        a.uploads.add_upload("u3.png", _png(textured_image(64, 200, seed=3)))
     app.uploads.max_per_visitor, app.uploads.max_bytes = 8, app.uploads.nbytes + 10
     with pytest.raises(SVSError, match="limit"):
-        a.add_upload("u4.png", _png(textured_image(64, 200, seed=4)))
+        a.uploads.add_upload("u4.png", _png(textured_image(64, 200, seed=4)))
     assert len(app.cache) <= app.cache.size
 
 
@@ -148,7 +148,7 @@ def test_right_view_of_another_size_is_refused(two_tabs):
     a.state.pending_right = ("right.png", textured_image(100, 300))
     n = len(a.frame_keys)
     with pytest.raises(SVSError, match="right.png: size 300x100 differs from the left image 400x120"):
-        a.add_upload("left.png", _png(textured_image(120, 400)))
+        a.uploads.add_upload("left.png", _png(textured_image(120, 400)))
     assert len(a.frame_keys) == n and a.state.pending_right is not None
 
 
@@ -167,9 +167,9 @@ def test_degenerate_cameras_are_refused_with_the_reason(fx, baseline, reason):
 
 def test_typed_degenerate_camera_refuses_the_upload(two_tabs):
     _, a, _ = two_tabs
-    a.fx_text.value, a.baseline_text.value = "1e-300", "1e-300"
+    a.ui.upload.fx_text.value, a.ui.upload.baseline_text.value = "1e-300", "1e-300"
     with pytest.raises(SVSError, match="not a plausible focal length"):
-        a.add_upload("x.png", _png(textured_image(120, 400)))
+        a.uploads.add_upload("x.png", _png(textured_image(120, 400)))
 
 
 def test_host_errors_name_the_address():

@@ -67,10 +67,10 @@ def test_binds_localhost_and_serves(app):
 
 
 def test_channel_slider_changes_slice(app):
-    app.channel.value = 3
-    a = app.slice_image.image.copy()
-    app.channel.value = 9
-    b = app.slice_image.image.copy()
+    app.ui.maps.channel.value = 3
+    a = app.ui.maps.slice_image.image.copy()
+    app.ui.maps.channel.value = 9
+    b = app.ui.maps.slice_image.image.copy()
     # the slice is shown at the input's size and aspect, its colour bar below
     assert a.shape == (H + LEGEND_HEIGHT, W, 3)
     assert not np.array_equal(a, b)
@@ -84,39 +84,39 @@ def test_channel_slider_changes_slice(app):
 
 
 def test_depth_cap_filters_cloud(app):
-    app.colour_mode.value = "RGB"
-    app.depth_cap.value = 80.0
+    app.ui.view.colour_mode.value = "RGB"
+    app.ui.view.depth_cap.value = 80.0
     full = app.visible_points
-    app.depth_cap.value = 15.0
+    app.ui.view.depth_cap.value = 15.0
     capped = app.visible_points
-    depth = app._cloud(app.method.value).depth_m
+    depth = app._cloud(app.ui.frame.method.value).depth_m
     assert capped == int((depth <= 15.0).sum()) < full
     assert app.current_cloud().points[:, 2].max() <= 15.0
-    app.depth_cap.value = 80.0
+    app.ui.view.depth_cap.value = 80.0
 
 
 def test_colour_modes_recolour(app):
-    app.colour_mode.value = "RGB"
+    app.ui.view.colour_mode.value = "RGB"
     rgb = app.current_cloud().colours.copy()
-    app.colour_mode.value = "depth"
+    app.ui.view.colour_mode.value = "depth"
     dep = app.current_cloud().colours.copy()
-    app.colour_mode.value = "error"
+    app.ui.view.colour_mode.value = "error"
     err = app.current_cloud().colours.copy()
     assert rgb.shape == dep.shape == err.shape
     assert not np.array_equal(rgb, dep) and not np.array_equal(rgb, err)
-    app.colour_mode.value = "RGB"
+    app.ui.view.colour_mode.value = "RGB"
 
 
 def test_method_dropdown_and_gt_overlay(app):
-    assert set(app.method.options) >= {SVS, "primitive disparity", GROUND_TRUTH}
-    before = app.panels["disparity"].image.copy()
-    app.method.value = "stereo (real right view)"   # the fake adds 0.5 px in this mode
-    assert not np.array_equal(before, app.panels["disparity"].image)
-    app.overlay_gt.value = True
-    assert app.gt_handle is not None
-    app.overlay_gt.value = False
-    assert app.gt_handle is None
-    app.method.value = SVS
+    assert set(app.ui.frame.method.options) >= {SVS, "primitive disparity", GROUND_TRUTH}
+    before = app.ui.maps.panels["disparity"].image.copy()
+    app.ui.frame.method.value = "stereo (real right view)"   # the fake adds 0.5 px in this mode
+    assert not np.array_equal(before, app.ui.maps.panels["disparity"].image)
+    app.ui.view.overlay_gt.value = True
+    assert app.handles.gt is not None
+    app.ui.view.overlay_gt.value = False
+    assert app.handles.gt is None
+    app.ui.frame.method.value = SVS
 
 
 def test_click_frustum_and_cloud_pick_pixels(app):
@@ -138,20 +138,20 @@ def test_click_frustum_and_cloud_pick_pixels(app):
 
 
 def test_select_pixel_plots_distribution(app):
-    before = app.pixel_plot.image.copy()
+    before = app.ui.maps.pixel_plot.image.copy()
     app.select_pixel(100, 60)
-    assert not np.array_equal(before, app.pixel_plot.image)
+    assert not np.array_equal(before, app.ui.maps.pixel_plot.image)
     un, vn = (100 + 0.5) * NET_WH[0] / W - 0.5, (60 + 0.5) * NET_WH[1] / H - 0.5
     peak = peak_disparity(NET_WH[1], NET_WH[0], D)[round(vn), round(un)]
-    assert f"argmax d = {round(peak)}" in app.pixel_table_md.content
+    assert f"argmax d = {round(peak)}" in app.ui.maps.pixel_table_md.content
 
 
 def test_navigation_changes_frame(app):
-    first = app.panels["input"].image.copy()
-    app.nav.value = "next"
+    first = app.ui.maps.panels["input"].image.copy()
+    app.ui.frame.nav.value = "next"
     assert app.index == 1
-    assert not np.array_equal(first, app.panels["input"].image)
-    app.nav.value = "previous"
+    assert not np.array_equal(first, app.ui.maps.panels["input"].image)
+    app.ui.frame.nav.value = "previous"
     assert app.index == 0
 
 
@@ -160,23 +160,23 @@ def test_callback_exception_is_survived(app, monkeypatch):
         raise RuntimeError("injected failure")
 
     n = len(app.errors)
-    monkeypatch.setattr(app, "update_slice", boom)
-    app.channel.value = 5 if app.channel.value != 5 else 6   # must not raise
+    monkeypatch.setattr(app.maps, "update_slice", boom)
+    app.ui.maps.channel.value = 5 if app.ui.maps.channel.value != 5 else 6   # must not raise
     assert len(app.errors) == n + 1 and "injected failure" in app.errors[-1]
-    assert "injected failure" in app.status_md.content
+    assert "injected failure" in app.ui.header.status_md.content
     monkeypatch.undo()
-    app.channel.value = 2
+    app.ui.maps.channel.value = 2
     with urllib.request.urlopen(f"http://127.0.0.1:{app.app.server.get_port()}/", timeout=10) as r:
         assert r.status == 200
 
 
 def test_export_writes_shown_cloud(app):
-    app.depth_cap.value = 30.0
+    app.ui.view.depth_cap.value = 30.0
     path = app.export()
     pts, cols = read_cloud(path)
     assert len(pts) == app.visible_points
     np.testing.assert_allclose(pts, app.current_cloud().points, atol=1e-5)
-    app.depth_cap.value = 80.0
+    app.ui.view.depth_cap.value = 80.0
 
 
 def test_port_in_use_is_one_line_error():
@@ -207,35 +207,40 @@ def _png(image: np.ndarray) -> bytes:
 
 def test_upload_adds_a_frame_with_every_panel(upload_app):
     app = upload_app
-    before = {k: v.image.copy() for k, v in app.panels.items()}
+    before = {k: v.image.copy() for k, v in app.ui.maps.panels.items()}
     img = textured_image(150, 600, seed=7)
-    key = app.add_upload("my photo.png", _png(img))
+    key = app.uploads.add_upload("my photo.png", _png(img))
     assert key == app.frame_keys[1] and app.index == 1 and len(app.frame_keys) == 2
-    assert app.app.frame_name(key) == "my photo" and app.frame_pick.value == "my photo"
+    assert app.app.frame_name(key) == "my photo" and app.ui.frame.frame_pick.value == "my photo"
     np.testing.assert_array_equal(app.result.frame.image, img)
     for name in ("input", "disparity", "depth", "entropy"):
-        assert app.panels[name].image.shape[1] == 600, name     # the upload's own size
-        assert not np.array_equal(before[name], app.panels[name].image), name
+        assert app.ui.maps.panels[name].image.shape[1] == 600, name     # the upload's own size
+        assert not np.array_equal(before[name], app.ui.maps.panels[name].image), name
     assert app.visible_points > 0
-    # no camera given: KITTI's is assumed and the page says so
-    assert "no calibration" in app.note_md.content
+    # no camera given: one is assumed and the status line warns, the header names it
+    assert "warning: camera assumed" in app.ui.header.status_md.content
+    assert "(assumed)" in app.ui.header.header_md.content
+    assert "your upload's camera" not in app.ui.header.header_md.content
     # the frame list goes round: back to the command line's frame and forth again
-    app.nav.value = "next"
+    app.ui.frame.nav.value = "next"
     assert app.index == 0
-    app.frame_pick.value = "my photo"
+    app.ui.frame.frame_pick.value = "my photo"
     assert app.index == 1
 
 
 def test_upload_with_fx_baseline_and_odd_aspect_notes(upload_app):
     app = upload_app
-    app.fx_text.value, app.baseline_text.value = "500", "0.2"
+    app.ui.upload.fx_text.value, app.ui.upload.baseline_text.value = "500", "0.2"
     try:
-        app.add_upload("square.jpg", _png(textured_image(300, 300, seed=3)))
+        app.uploads.add_upload("square.jpg", _png(textured_image(300, 300, seed=3)))
     finally:
-        app.fx_text.value, app.baseline_text.value = "", ""
+        app.ui.upload.fx_text.value, app.ui.upload.baseline_text.value = "", ""
     cam = app.result.frame.camera
     assert (cam.fx, cam.baseline_m) == (500.0, 0.2)
-    assert "aspect ratio" in app.note_md.content and "no calibration" not in app.note_md.content
+    assert "aspect ratio" in app.ui.frame.note_md.content
+    status = app.ui.header.status_md.content
+    assert "aspect ratio" in status and "camera assumed" not in status
+    assert "camera: flags (fx 500 px, baseline 0.2 m typed in the page)" in status
 
 
 @pytest.mark.parametrize("content, message", [
@@ -249,13 +254,13 @@ def test_bad_uploads_are_refused_with_a_message(upload_app, content, message):
 
     class Event:
         client = None
-        target = app.upload_image
+        target = app.ui.upload.upload_image
 
-    app.upload_image._impl.value = type(app.upload_image.value)("bad.png", content)
-    app.on_upload_image(Event())
+    app.ui.upload.upload_image._impl.value = type(app.ui.upload.upload_image.value)("bad.png", content)
+    app.uploads.on_upload_image(Event())
     assert app.app.queue.join()
     assert len(app.frame_keys) == n and app.index == index
-    assert "error" in app.upload_md.content and message in app.upload_md.content
+    assert "error" in app.ui.upload.upload_md.content and message in app.ui.upload.upload_md.content
     with urllib.request.urlopen(f"http://127.0.0.1:{app.app.server.get_port()}/", timeout=10) as r:
         assert r.status == 200
 
@@ -265,7 +270,7 @@ def test_too_large_upload_is_refused(upload_app, monkeypatch):
 
     monkeypatch.setattr(up, "MAX_UPLOAD_PIXELS", 100 * 100)
     with pytest.raises(SVSError, match="too large"):
-        upload_app.add_upload("big.png", _png(textured_image(200, 200)))
+        upload_app.uploads.add_upload("big.png", _png(textured_image(200, 200)))
 
 
 def test_downloads_are_readable(upload_app, tmp_path):
@@ -302,46 +307,46 @@ def test_downloads_are_readable(upload_app, tmp_path):
 
 
 def test_filters_and_cap_rules(app):
-    app.method.value = SVS
-    app.edge.value = 0.0
-    app.max_entropy.value = app.max_entropy.max
+    app.ui.frame.method.value = SVS
+    app.ui.view.edge.value = 0.0
+    app.ui.view.max_entropy.value = app.ui.view.max_entropy.max
     full = app.visible_points
-    app.max_entropy.value = 0.0      # nothing is that certain
+    app.ui.view.max_entropy.value = 0.0      # nothing is that certain
     assert app.visible_points == 0 and app.cloud_counts()["uncertain"] == full
-    app.max_entropy.value = app.max_entropy.max
-    app.edge.value = 0.01            # stricter than the fake's own slope: points go
+    app.ui.view.max_entropy.value = app.ui.view.max_entropy.max
+    app.ui.view.edge.value = 0.01            # stricter than the fake's own slope: points go
     assert app.visible_points < full and app.cloud_counts()["flying"] > 0
-    app.edge.value = 1.0
+    app.ui.view.edge.value = 1.0
     assert app.visible_points == full
-    assert "flying" in app.cloud_md.content
+    assert "flying" in app.ui.view.cloud_md.content
 
 
 def test_colour_options_follow_the_method(app):
-    app.colour_mode.value = "error"
-    app.method.value = GROUND_TRUTH
-    assert "error" not in app.colour_mode.options and app.colour_mode.value == "RGB"
-    app.method.value = SVS
-    assert "error" in app.colour_mode.options
+    app.ui.view.colour_mode.value = "error"
+    app.ui.frame.method.value = GROUND_TRUTH
+    assert "error" not in app.ui.view.colour_mode.options and app.ui.view.colour_mode.value == "RGB"
+    app.ui.frame.method.value = SVS
+    assert "error" in app.ui.view.colour_mode.options
 
 
 def test_pick_marks_the_pixel_and_lists_every_method(app):
     app.show_frame(app.frame_keys[0])
-    before = app.panels["input"].image.copy()
+    before = app.ui.maps.panels["input"].image.copy()
     app.select_pixel(100, 60)
-    assert app.marker is not None
-    assert not np.array_equal(before, app.panels["input"].image)    # the cross-hair
+    assert app.handles.marker is not None
+    assert not np.array_equal(before, app.ui.maps.panels["input"].image)    # the cross-hair
     for method in app.result.methods:
-        assert method in app.pixel_table_md.content
-    assert "VSN" not in app.pixel_table_md.content and "px" in app.pixel_table_md.content
+        assert method in app.ui.maps.pixel_table_md.content
+    assert "VSN" not in app.ui.maps.pixel_table_md.content and "px" in app.ui.maps.pixel_table_md.content
     app.show_frame(app.frame_keys[0])
-    assert app.marker is None and app.selected_pixel is None
+    assert app.handles.marker is None and app.selected_pixel is None
 
 
 def test_compare_wipe_moves(app):
-    app.compare_pair.value = "input | depth"
-    app.compare_pos.value = 0.2
-    a = app.compare_image.image.copy()
-    app.compare_pos.value = 0.8
-    b = app.compare_image.image.copy()
+    app.ui.maps.compare_a.value, app.ui.maps.compare_b.value = "input", "depth"
+    app.ui.maps.compare_pos.value = 0.2
+    a = app.ui.maps.compare_image.image.copy()
+    app.ui.maps.compare_pos.value = 0.8
+    b = app.ui.maps.compare_image.image.copy()
     assert a.shape == (H, W, 3) and not np.array_equal(a, b)
-    np.testing.assert_array_equal(b[:, : int(0.8 * W) - 1], app._base["input"][:, : int(0.8 * W) - 1])
+    np.testing.assert_array_equal(b[:, : int(0.8 * W) - 1], app.maps.base["input"][:, : int(0.8 * W) - 1])

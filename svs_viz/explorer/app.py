@@ -12,34 +12,15 @@ from pathlib import Path
 from svs_model.errors import SVSError
 from svs_viz.explorer.cloud import MAX_POINTS
 from svs_viz.explorer.models import ModelChoice
+from svs_viz.explorer.notes import domain_notes
+from svs_viz.explorer.protocol import guard_handlers, limit_uploads
 from svs_viz.explorer.server import make_temp_dir
 from svs_viz.explorer.state import ResultCache, UploadStore, VisitorState
-from svs_viz.explorer.uploads import UploadQueue
+from svs_viz.explorer.uploads import MAX_UPLOAD_BYTES, UploadQueue
 from svs_viz.frames import CameraSpec, Frame, FrameResult, compute_methods
 
 log = logging.getLogger("svs_viz.explorer")
-TRAIN_SIZE_WH = (1242, 375)  # KITTI: what the shipped models were trained on
-TRAIN_FX_PX = 721.5
 MAX_SESSIONS = 16            # open tabs served at once (each holds its maps and clouds)
-
-
-def domain_notes(frame: Frame, defaulted_camera: bool) -> list[str]:
-    """Why predictions on ``frame`` may be poor: far from the training images' shape or
-    camera (KITTI, 1242x375, fx 721 px), or a guessed camera."""
-    h, w = frame.image.shape[:2]
-    notes = []
-    aspect, train_aspect = w / h, TRAIN_SIZE_WH[0] / TRAIN_SIZE_WH[1]
-    if max(aspect / train_aspect, train_aspect / aspect) > 1.5:
-        notes.append(f"aspect ratio {aspect:.2f} (the model was trained on {train_aspect:.2f}, "
-                     "KITTI): the image is squashed to the network's size, expect poor depth")
-    fx_kitti = frame.camera.fx * TRAIN_SIZE_WH[0] / w
-    if not defaulted_camera and not 0.6 < fx_kitti / TRAIN_FX_PX < 1.6:
-        notes.append(f"focal length {frame.camera.fx:.0f} px ({fx_kitti:.0f} px at KITTI's width, "
-                     f"trained on {TRAIN_FX_PX:.0f}): disparities the model learnt do not fit")
-    if defaulted_camera:
-        notes.append(f"no calibration: KITTI's camera scaled to {w}x{h} is assumed; depth "
-                     "in metres is only right for a KITTI-like camera (give fx and baseline)")
-    return notes
 
 
 class ExplorerApp:
@@ -82,11 +63,14 @@ class ExplorerApp:
         self.max_sessions = int(max_sessions)
         self.sessions: dict[int, object] = {}
         self._lock = threading.Lock()
+        self._reserved: set[int] = set()   # tabs counted while their page is being built
         self._examples = self._example_scenes() if examples else []
         self._example_frames: dict[str, Frame] = {}
         for i, res in (seed_results or {}).items():
             self.cache.put((models.initial, f"cli:{i}"), res)
         self.uploads.on_change.append(self._uploads_changed)
+        self.uploads.on_remove.append(self.cache.drop_frame)   # an upload's results go with it
+        guard_handlers(getattr(server, "_websock_server", None), 0)
         if per_tab:
             server.on_client_connect(self._connect)
             server.on_client_disconnect(self._disconnect)
@@ -95,24 +79,48 @@ class ExplorerApp:
     def _connect(self, client) -> None:
         from svs_viz.explorer.session import Session
 
-        with self._lock:
-            full = len(self.sessions) >= self.max_sessions
+        cid = client.client_id
+        with self._lock:   # counted before the page is built: 30 tabs at once get 16 pages
+            full = len(self.sessions) + len(self._reserved) >= self.max_sessions
+            if not full:
+                self._reserved.add(cid)
         if full:
             client.gui.add_markdown(f"**This explorer serves {self.max_sessions} tabs at once**; "
                                     "close one and reload this page.")
             return
+        limit_uploads(client, MAX_UPLOAD_BYTES, lambda name, n: self._upload_refused(cid, name, n))
+        guard_handlers(getattr(client, "_websock_connection", None), cid)
         try:
-            session = Session(self, client, client.client_id, self.depth_cap_m)
+            session = Session(self, client, cid, self.depth_cap_m)
         except Exception:  # noqa: BLE001 - one tab's failure must not stop the server
-            log.exception("could not build the page of tab %s", client.client_id)
+            log.exception("could not build the page of tab %s", cid)
             return
+        finally:
+            with self._lock:
+                self._reserved.discard(cid)
         with self._lock:
-            self.sessions[client.client_id] = session
+            self.sessions[cid] = session
+
+    def _upload_refused(self, client_id: int, name: str, nbytes: int) -> None:
+        """An upload passed the size limit on its way in: say so in its tab."""
+        log.warning("tab %s: refused upload %r past %d MB", client_id, name[:80], MAX_UPLOAD_BYTES // 10**6)
+        session = self.sessions.get(client_id)
+        if session is not None and session.uploads is not None:
+            session.uploads.refused(name, nbytes)
 
     def _disconnect(self, client) -> None:
         with self._lock:
-            self.sessions.pop(client.client_id, None)
+            session = self.sessions.pop(client.client_id, None)
+        if session is not None:
+            session.close()
         self.uploads.visitor_left(client.client_id)
+        self._drop_unused_results()
+
+    def _drop_unused_results(self) -> None:
+        """Results of frames no open tab shows and that are not the command line's go, so
+        closed tabs give their memory back."""
+        shown = {s.state.frame_key for s in list(self.sessions.values())}
+        self.cache.drop_where(lambda key: key[1] not in shown and not key[1].startswith("cli:"))
 
     def server_session(self):
         """A Session on the server-wide widgets (every tab sees it): scripts and tests."""
@@ -176,10 +184,27 @@ class ExplorerApp:
             raise SVSError("that upload was removed (cleared, or its tab closed)")
         return upload.frame
 
-    def result(self, key: str, model: str) -> FrameResult:
-        """Every method of frame ``key`` with checkpoint ``model`` (cached, bounded)."""
-        return self.cache.get((model, key),
-                              lambda: compute_methods(self.models.pipeline(model), self.frame(key)))
+    def result(self, key: str, model: str, camera=None) -> FrameResult:
+        """Every method of frame ``key`` with checkpoint ``model`` (cached, bounded);
+        ``camera``: run it with this camera instead of the frame's own (the Camera tab)."""
+        if camera is None:
+            return self.cache.get((model, key),
+                                  lambda: compute_methods(self.models.pipeline(model), self.frame(key)))
+        import dataclasses
+
+        def compute() -> FrameResult:
+            frame = dataclasses.replace(self.frame(key), camera=camera)
+            return compute_methods(self.models.pipeline(model), frame)
+
+        return self.cache.get((model, key, tuple(camera.to_dict().values())), compute)
+
+    def remove_upload(self, key: str) -> None:
+        """Remove one upload and its computed results."""
+        self.uploads.clear_one(key)
+
+    def clear_uploads(self, owner: int) -> int:
+        """Remove ``owner``'s uploads and their computed results; returns how many."""
+        return self.uploads.clear(owner)
 
     def notes(self, key: str, result: FrameResult) -> list[str]:
         kind = key.partition(":")[0]
@@ -188,16 +213,22 @@ class ExplorerApp:
             return upload.notes if upload is not None else []
         if kind == "example":
             return []
-        return domain_notes(result.frame, self.defaulted_camera and result.frame.gt_disparity_px is None)
+        h, w = result.frame.image.shape[:2]
+        return domain_notes((w, h), result.frame.camera, self.camera_source(key)[0] == "assumed")
 
-    def camera_source(self, key: str) -> str:
+    def camera_source(self, key: str) -> tuple[str, str]:
+        """(source, detail) of frame ``key``'s camera: calibration, flags, exif or assumed
+        (svs_model's resolver's names), and what it was."""
         kind = key.partition(":")[0]
         if kind == "example":
-            return "the rendered scene's camera"
+            return "calibration", "the rendered scene's own camera"
         if kind == "upload":
-            return "your upload's camera"
+            upload = self.uploads.get(key)
+            return upload.camera_source if upload is not None else ("assumed", "removed upload")
         if self.camera_spec.calib is not None:
-            return f"from {self.camera_spec.calib.name}"
+            return "calibration", f"from {self.camera_spec.calib.name}"
         if self.camera_spec.explicit:
-            return "from --fx / --baseline"
-        return "KITTI's camera scaled to the image" if self.defaulted_camera else "from the frame's calibration"
+            return "flags", "from --fx / --baseline"
+        if self.defaulted_camera:
+            return "assumed", "no calibration: KITTI's camera scaled to the image"
+        return "calibration", "the frame's own calibration"

@@ -17,8 +17,31 @@ DOWNLOADS = {
     "disparity_png": "disparity (KITTI 16-bit PNG)",
     "depth_png": "depth (16-bit PNG, mm)",
     "depth_npy": "depth (.npy, metres)",
+    "intrinsics": "camera intrinsics (JSON, beside the above)",
+    "depth_colour": "depth, coloured with its colour bar (PNG)",
+    "disparity_colour": "disparity, coloured with its colour bar (PNG)",
+    "side_view": "side view (PNG)",
+    "bev_view": "bird's-eye view (PNG)",
     "prob_npz": "probability volume (.npz)",
 }
+INTRINSICS_KEYS = ("fx", "fy", "cx", "cy", "baseline_m", "width", "height", "source", "detail")
+
+
+def intrinsics_dict(camera, source: str, detail: str) -> dict:
+    """The intrinsics JSON's content: fx, fy, cx, cy (px), baseline_m (m), width, height
+    (px) and where they came from (source: calibration | flags | exif | assumed | preset)."""
+    return {**camera.to_dict(), "source": source, "detail": detail}
+
+
+def write_intrinsics(path: Path, camera, source: str, detail: str) -> Path:
+    """Write the intrinsics JSON atomically (``intrinsics_dict``)."""
+    import json
+
+    from svs_model.io_utils import atomic_path
+
+    with atomic_path(path) as tmp:
+        tmp.write_text(json.dumps(intrinsics_dict(camera, source, detail), indent=1) + "\n")
+    return path
 
 
 def depth_png_mm(depth_m: np.ndarray) -> np.ndarray:
@@ -31,9 +54,11 @@ def depth_png_mm(depth_m: np.ndarray) -> np.ndarray:
 
 def make_download(kind: str, folder: Path, slug: str, frame_name: str, result: FrameResult,
                   method: str, cloud: Cloud, depth_cap_m: float, edge: float,
-                  max_entropy: float | None) -> tuple[str, bytes]:
+                  max_entropy: float | None, camera_source: tuple[str, str] = ("assumed", ""),
+                  scores: dict | None = None, ground=None) -> tuple[str, bytes]:
     """(file name, bytes) of download ``kind`` (a key of DOWNLOADS) for ``method`` of
-    ``result``; ``cloud`` is the cloud as shown. The file is removed from ``folder``."""
+    ``result``; ``cloud`` is the cloud as shown; ``camera_source``: (source, detail) of the
+    frame's camera. The file is removed from ``folder``."""
     from svs_model.io_utils import save_npy, write_kitti_disparity
 
     res = result
@@ -57,6 +82,26 @@ def make_download(kind: str, folder: Path, slug: str, frame_name: str, result: F
     elif kind == "depth_npy":
         path = folder / f"{slug}_depth_m.npy"
         save_npy(path, res.depth_m(method).astype(np.float32))
+    elif kind == "intrinsics":
+        path = write_intrinsics(folder / f"{frame_name}_intrinsics.json", res.frame.camera,
+                                *camera_source)
+    elif kind in ("depth_colour", "disparity_colour"):
+        path = folder / f"{slug}_{kind.split('_')[0]}_colour.png"
+        _write_rgb(path, colour_map_png(res, method, kind.split("_")[0], depth_cap_m))
+    elif kind in ("side_view", "bev_view"):
+        from svs_viz.explorer.geometry_views import bev_image, side_image
+
+        gt = None
+        if "ground truth" in res.disparities and method != "ground truth":
+            gt_depth = res.depth_m("ground truth")
+            from svs_model.geometry import point_cloud
+
+            gt, _, _ = point_cloud(np.where(np.isfinite(gt_depth), gt_depth, 0.0), res.frame.camera,
+                                   res.frame.image, depth_cap_m=depth_cap_m)
+        path = folder / f"{slug}_{kind}.png"
+        img = side_image(cloud.points, cloud.colours, depth_cap_m, ground, gt, (1200, 600)) \
+            if kind == "side_view" else bev_image(cloud.points, depth_cap_m, gt, (1000, 1000))
+        _write_rgb(path, img)
     elif kind == "prob_npz":
         pred = res.prediction
         path = folder / f"{frame_name}_prob_volume.npz"
@@ -65,7 +110,8 @@ def make_download(kind: str, folder: Path, slug: str, frame_name: str, result: F
             path, prob_volume=pred.prob_volume.astype(np.float16),
             disparity_px_of_channel=(np.arange(pred.num_disparities) * pred.px_per_channel).astype(np.float32),
             image_size_wh=np.array((w, h)), fx_px=res.frame.camera.fx,
-            baseline_m=res.frame.camera.baseline_m)
+            baseline_m=res.frame.camera.baseline_m, fy_px=res.frame.camera.fy,
+            cx_px=res.frame.camera.cx, cy_px=res.frame.camera.cy, camera_source=camera_source[0])
     else:
         raise SVSError(f"unknown download {kind!r}")
     try:
@@ -73,3 +119,32 @@ def make_download(kind: str, folder: Path, slug: str, frame_name: str, result: F
     finally:
         path.unlink(missing_ok=True)
     return path.name, data
+
+
+def colour_map_png(res: FrameResult, method: str, which: str, depth_cap_m: float) -> np.ndarray:
+    """(H + bar, W, 3) uint8 RGB: ``method``'s depth or disparity at the image's full size,
+    coloured as the page's map, with its colour bar in metres or pixels below."""
+    from svs_viz.explorer.maps import (
+        depth_map,
+        depth_map_legend,
+        depth_range_m,
+        disparity_map,
+        disparity_map_legend,
+        disparity_range_px,
+    )
+    from svs_viz.panels import with_legend
+
+    h, w = res.frame.image.shape[:2]
+    if which == "depth":
+        z = res.depth_m(method)
+        near, far = depth_range_m(z, depth_cap_m)
+        return with_legend(depth_map(z, near, far, depth_cap_m), depth_map_legend(w, near, far, depth_cap_m))
+    top = disparity_range_px(res.disparities[method], res.valid[method], res.max_disparity_px)
+    return with_legend(disparity_map(res.disparities[method], top, res.valid[method]),
+                       disparity_map_legend(w, top))
+
+
+def _write_rgb(path: Path, rgb: np.ndarray) -> None:
+    from svs_model.io_utils import write_image_rgb
+
+    write_image_rgb(path, rgb)

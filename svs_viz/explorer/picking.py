@@ -16,6 +16,7 @@ PICK_ANGLE_RAD = 0.01       # a cloud point within ~0.6 degrees of the click ray
 # what the page's script writes into the pixel field on a panel click
 PANEL_CLICK = re.compile(r"^panel:(?P<label>[^@]*)@(?P<x>-?\d+(\.\d+)?),(?P<y>-?\d+(\.\d+)?)"
                          r"/(?P<w>\d+)x(?P<h>\d+)(#\d+)?$")
+WIPE = re.compile(r"^wipe:(?P<x>\d+(\.\d+)?)(#\d+)?$")
 TYPED = re.compile(r"^\s*\(?\s*(?P<u>-?\d+(\.\d*)?)\s*[, ]\s*(?P<v>-?\d+(\.\d*)?)\s*\)?\s*$")
 
 
@@ -47,6 +48,22 @@ def pick_pixel(camera: Camera, points: np.ndarray, pixel_index: np.ndarray,
     i = np.flatnonzero(ok)[np.argmin(along[ok])]
     v, u = divmod(int(pixel_index[i]), camera.width)
     return u, v
+
+
+def parse_page_event(text: str) -> tuple[str, object]:
+    """(kind, payload) of what the page script wrote: ("panel", text) a click on a map,
+    ("hover", "panel:..." text) the mouse over one, ("wipe", fraction 0..1) a drag on the
+    comparison; ("", None) for anything else (a hostile or garbled message is ignored)."""
+    text = str(text)[:200].strip()
+    if text.startswith("hover:"):
+        rest = "panel:" + text[len("hover:"):]
+        return ("hover", rest) if PANEL_CLICK.match(rest) else ("", None)
+    if PANEL_CLICK.match(text):
+        return "panel", text
+    m = WIPE.match(text)
+    if m is not None:
+        return "wipe", min(1.0, max(0.0, float(m["x"])))
+    return "", None
 
 
 def parse_pixel_field(text: str, image_wh: tuple[int, int], display_wh: tuple[int, int],
@@ -110,3 +127,18 @@ def point_of_pixel(camera: Camera, u: int, v: int, depth_m: float) -> np.ndarray
     """(3,) metres: the 3D point of pixel (u, v) at ``depth_m`` (as geometry.point_cloud)."""
     return np.array([(u - camera.cx) / camera.fx * depth_m,
                      (v - camera.cy) / camera.fy * depth_m, depth_m])
+
+
+def segment(img: np.ndarray, a: tuple[int, int], b: tuple[int, int], image_wh: tuple[int, int],
+            ) -> np.ndarray:
+    """A copy of display panel ``img`` with the measured segment between input pixels a, b."""
+    import cv2
+
+    out = img.copy()
+    scale = img.shape[1] / image_wh[0]
+    pa, pb = [(int((u + 0.5) * scale), int((v + 0.5) * scale)) for u, v in (a, b)]
+    for colour, t in (((0, 0, 0), 4), ((255, 220, 0), 2)):
+        cv2.line(out, pa, pb, colour, t, cv2.LINE_AA)
+    for p in (pa, pb):
+        cv2.circle(out, p, 4, (255, 220, 0), -1, cv2.LINE_AA)
+    return out

@@ -10,6 +10,8 @@ from svs_viz.frames import GROUND_TRUTH, HOLEY_METHODS, FrameResult
 
 CAP_M = 80      # the depth cap of the page's AbsRel / RMSE (svs eval: --cap 80)
 CROP = "garg"   # svs eval's default crop
+DEPTH_BINS_M = ((0, 10), (10, 20), (20, 40), (40, 80))
+D1_PX, D1_SHARE = 3.0, 0.05   # KITTI's D1 outlier: > 3 px and > 5 % of the GT disparity
 
 
 def frame_sample(result: FrameResult):
@@ -55,7 +57,36 @@ def frame_scores(result: FrameResult) -> dict[str, dict[str, float | None]]:
         r = acc.result()
         depth = r.get(f"cap{CAP_M}", {})
         out[method] = {"d1_all": r.get("d1_all"), "epe": r.get("epe"),
-                       "abs_rel": depth.get("abs_rel"), "rmse": depth.get("rmse")}
+                       "abs_rel": depth.get("abs_rel"), "rmse": depth.get("rmse"),
+                       "bins": depth_bin_scores(result, method)}
+    return out
+
+
+def depth_bin_scores(result: FrameResult, method: str,
+                     bins_m: tuple[tuple[float, float], ...] = DEPTH_BINS_M,
+                     ) -> dict[str, dict[str, float | None]]:
+    """"lo-hi" -> {d1 (%), abs_rel, n} of ``method`` over the GT pixels whose GT depth lies
+    in [lo, hi) m (every GT pixel, no crop; the scores as ``method_frame_prediction``).
+    None where a bin has no GT pixel."""
+    f = result.frame
+    cam = f.camera
+    gt = np.asarray(f.gt_disparity_px, np.float64)
+    valid = np.asarray(f.gt_valid, bool) & (gt > 0)
+    est = method_frame_prediction(result, method).disparity_px.astype(np.float64)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        z_gt = cam.fx * cam.baseline_m / gt
+        z = cam.fx * cam.baseline_m / np.maximum(est, 1e-6)
+    err = np.abs(est - gt)
+    out = {}
+    for lo, hi in bins_m:
+        m = valid & (z_gt >= lo) & (z_gt < hi)
+        n = int(m.sum())
+        if n == 0:
+            out[f"{lo}-{hi}"] = {"d1": None, "abs_rel": None, "n": 0}
+            continue
+        d1 = float(100.0 * ((err[m] > D1_PX) & (err[m] > D1_SHARE * gt[m])).mean())
+        abs_rel = float((np.abs(np.minimum(z[m], CAP_M) - z_gt[m]) / z_gt[m]).mean())
+        out[f"{lo}-{hi}"] = {"d1": d1, "abs_rel": abs_rel, "n": n}
     return out
 
 
@@ -72,4 +103,11 @@ def scores_markdown(scores: dict[str, dict[str, float | None]], shown: str) -> s
         name = f"**{m}**" if m == shown else m
         rows.append(f"| {name} | {f(s['d1_all'], 2)} | {f(s['epe'], 2)} | {f(s['abs_rel'], 3)} "
                     f"| {f(s['rmse'], 2)} |")
-    return "\n".join(rows) + f"\n\nas `svs eval` (depth cap {CAP_M} m, {CROP} crop)"
+    table = "\n".join(rows) + f"\n\nas `svs eval` (depth cap {CAP_M} m, {CROP} crop)"
+    bins = scores.get(shown, {}).get("bins") if shown in scores else None
+    if bins:
+        head = " | ".join(f"{k} m" for k in bins)
+        table += (f"\n\n**{shown}** by GT distance (every GT pixel):\n\n| | {head} |\n|---|"
+                  + "---:|" * len(bins) + "\n| D1 % | " + " | ".join(f(b["d1"], 1) for b in bins.values())
+                  + " |\n| AbsRel | " + " | ".join(f(b["abs_rel"], 3) for b in bins.values()) + " |")
+    return table

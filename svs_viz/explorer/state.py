@@ -32,6 +32,7 @@ class Upload:
     owner: int
     frame: Frame
     notes: list[str]
+    camera_source: tuple[str, str] = ("assumed", "")   # (source, detail): upload_camera
 
     @property
     def nbytes(self) -> int:
@@ -48,13 +49,15 @@ class VisitorState:
     frame_key: str = ""
     pending_right: tuple[str, np.ndarray] | None = None    # (file name, (H, W, 3) uint8)
     calibration: tuple[str, bytes] | None = None           # (file name, its content)
+    pending_lidar: tuple[str, bytes] | None = None         # (file name, a Velodyne .bin)
     show_shared: bool = False
     messages: list[str] = field(default_factory=list)
 
     def clear_pending(self) -> None:
-        """Forget the right view and calibration waiting for the next upload."""
+        """Forget the right view, calibration and LiDAR scan waiting for the next upload."""
         self.pending_right = None
         self.calibration = None
+        self.pending_lidar = None
 
 
 class UploadStore:
@@ -73,6 +76,11 @@ class UploadStore:
         self._ids = itertools.count(1)
         self._lock = threading.RLock()
         self.on_change: list[Callable[[], None]] = []
+        self.on_remove: list[Callable[[str], None]] = []   # key of each upload removed
+
+    def _removed(self, key: str) -> None:
+        for cb in list(self.on_remove):
+            cb(key)
 
     @property
     def nbytes(self) -> int:
@@ -81,18 +89,20 @@ class UploadStore:
     def __len__(self) -> int:
         return len(self._uploads)
 
-    def add(self, owner: int, frame: Frame, notes: list[str], live_owners: set[int]) -> Upload:
+    def add(self, owner: int, frame: Frame, notes: list[str], live_owners: set[int],
+            camera_source: tuple[str, str] = ("assumed", "")) -> Upload:
         """Store ``frame`` for ``owner``; SVSError when the visitor has too many or the
         server has no room (uploads of closed tabs are dropped first)."""
         with self._lock:
             if len(self.of(owner)) >= self.max_per_visitor:
                 raise SVSError(f"at most {self.max_per_visitor} uploads per tab; clear yours "
                                "(Upload > clear my uploads) to add more")
-            upload = Upload(f"upload:{next(self._ids)}", owner, frame, notes)
+            upload = Upload(f"upload:{next(self._ids)}", owner, frame, notes, camera_source)
             for key in [k for k, u in self._uploads.items() if u.owner not in live_owners]:
                 if self.nbytes + upload.nbytes <= self.max_bytes:
                     break
                 del self._uploads[key]
+                self._removed(key)
             if self.nbytes + upload.nbytes > self.max_bytes:
                 raise SVSError(f"the server holds {self.nbytes / 1e6:.0f} MB of uploads, its "
                                "limit; clear some uploads or try a smaller image")
@@ -122,6 +132,7 @@ class UploadStore:
             keys = [k for k, u in self._uploads.items() if u.owner == owner]
             for k in keys:
                 del self._uploads[k]
+                self._removed(k)
         if keys:
             for cb in list(self.on_change):
                 cb()
@@ -129,7 +140,8 @@ class UploadStore:
 
     def clear_one(self, key: str) -> None:
         with self._lock:
-            self._uploads.pop(key, None)
+            if self._uploads.pop(key, None) is not None:
+                self._removed(key)
 
     def visitor_left(self, owner: int) -> None:
         """A tab closed: its uploads go, unless uploads are shared."""
@@ -138,8 +150,9 @@ class UploadStore:
 
 
 class ResultCache:
-    """(model name, frame key) -> FrameResult, the last ``size`` kept; frames are computed
-    one at a time (the model runs on the server's cores either way)."""
+    """(model name, frame key[, camera]) -> FrameResult, the last ``size`` kept; frames are
+    computed one at a time (the model runs on the server's cores either way). A frame's
+    results go when its upload is removed (``drop_frame``)."""
 
     def __init__(self, size: int = RESULT_CACHE_SIZE):
         self.size = max(1, int(size))
@@ -151,14 +164,14 @@ class ResultCache:
     def __len__(self) -> int:
         return len(self._items)
 
-    def put(self, key: tuple[str, str], result: FrameResult) -> None:
+    def put(self, key: tuple, result: FrameResult) -> None:
         with self._lock:
             self._items[key] = result
             self._items.move_to_end(key)
             while len(self._items) > self.size:
                 self._items.popitem(last=False)
 
-    def get(self, key: tuple[str, str], compute: Callable[[], FrameResult]) -> FrameResult:
+    def get(self, key: tuple, compute: Callable[[], FrameResult]) -> FrameResult:
         with self._lock:
             if key in self._items:
                 self._items.move_to_end(key)
@@ -173,8 +186,12 @@ class ResultCache:
         return result
 
     def drop_frame(self, frame_key: str) -> None:
+        """Forget every result of frame ``frame_key`` (any checkpoint, any camera)."""
+        self.drop_where(lambda key: key[1] == frame_key)
+
+    def drop_where(self, rule: Callable[[tuple], bool]) -> None:
         with self._lock:
-            for k in [k for k in self._items if k[1] == frame_key]:
+            for k in [k for k in self._items if rule(k)]:
                 del self._items[k]
 
 
@@ -199,3 +216,41 @@ def calibration_camera(name: str, content: bytes, scratch: Path, width: int = 12
         path.unlink(missing_ok=True)
     validate_camera(camera.fx, camera.baseline_m)
     return camera
+
+
+MAX_LIDAR_BYTES = 8_000_000   # a KITTI scan is ~2 MB (120k points x 16 bytes)
+
+
+def check_lidar_bytes(name: str, content: bytes) -> None:
+    """SVSError unless ``content`` can be a KITTI Velodyne scan (float32 x, y, z, r rows)."""
+    if not Path(name).suffix.lower() == ".bin":
+        raise SVSError(f"{name}: LiDAR ground truth is a KITTI Velodyne .bin")
+    if len(content) == 0 or len(content) % 16:
+        raise SVSError(f"{name}: {len(content)} bytes is not a Velodyne scan (16 bytes per point)")
+    if len(content) > MAX_LIDAR_BYTES:
+        raise SVSError(f"{name}: {len(content) / 1e6:.0f} MB is too large for a Velodyne scan "
+                       f"(at most {MAX_LIDAR_BYTES / 1e6:.0f} MB)")
+
+
+def lidar_ground_truth(lidar: tuple[str, bytes], calibration: tuple[str, bytes], camera: Camera,
+                       scratch: Path) -> tuple[np.ndarray, np.ndarray]:
+    """(disparity px (H, W) float32, valid (H, W) bool) of an uploaded Velodyne scan projected
+    with its uploaded KITTI calibration (``svs_viz.frames.lidar_gt``); SVSError naming the
+    files when they do not fit."""
+    from svs_viz.frames import lidar_gt
+
+    name, content = lidar
+    check_lidar_bytes(name, content)
+    cname, ccontent = calibration
+    tag = threading.get_ident()
+    scan = Path(scratch) / f"lidar-{tag}.bin"
+    calib = Path(scratch) / f"lidar-calib-{tag}.txt"
+    scan.write_bytes(content)
+    calib.write_bytes(ccontent)
+    try:
+        return lidar_gt(scan, calib, camera, camera.width, camera.height)
+    except SVSError as e:
+        raise SVSError(str(e).replace(str(scan), name).replace(str(calib), cname)) from None
+    finally:
+        scan.unlink(missing_ok=True)
+        calib.unlink(missing_ok=True)
