@@ -8,13 +8,10 @@ import functools
 import logging
 import time
 from collections.abc import Callable
-from typing import TYPE_CHECKING
 
 from svs_model.errors import SVSError
-
-if TYPE_CHECKING:   # the session owns its callbacks; no import at run time
-    from svs_viz.explorer.controls import Controls
-    from svs_viz.explorer.session import Session
+from svs_viz.explorer.controls import Controls
+from svs_viz.explorer.tab import Tab
 
 log = logging.getLogger("svs_viz.explorer")
 
@@ -44,7 +41,7 @@ def guarded(fn: Callable) -> Callable:
 class Callbacks:
     """The callbacks of one session's widgets."""
 
-    def __init__(self, session: Session):
+    def __init__(self, session: Tab):
         self.session = session
 
     @guarded

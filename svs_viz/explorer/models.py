@@ -63,7 +63,16 @@ class ModelChoice:
                 if self._opener is None:
                     raise SVSError(f"checkpoint {name!r} cannot be opened here")
                 t0 = time.perf_counter()
-                self._pipelines[name] = self._opener(name)
+                try:
+                    self._pipelines[name] = self._opener(name)
+                except SVSError:
+                    raise
+                except (Exception, MemoryError) as e:  # noqa: BLE001 - a bad folder is one line in its tab
+                    # svs_model checks config types and ranges on load; anything it lets
+                    # through still ends as one line here, not a traceback in the page
+                    first = (str(e).strip().splitlines() or [""])[0][:200]
+                    raise SVSError(f"checkpoint {name}: cannot be opened ({type(e).__name__}: "
+                                   f"{first})") from None
                 self.load_seconds[name] = time.perf_counter() - t0
             return self._pipelines[name]
 

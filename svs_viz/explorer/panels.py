@@ -6,7 +6,6 @@ pixels, the picked pixel's cross-hair and the measured segment."""
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -23,6 +22,7 @@ from svs_viz.explorer.maps import (
     prob_slice_map,
     prob_top,
 )
+from svs_viz.explorer.tab import Tab
 from svs_viz.frames import GROUND_TRUTH, FrameResult
 from svs_viz.panels import (
     display_size,
@@ -33,9 +33,6 @@ from svs_viz.panels import (
     fit_panel,
     with_legend,
 )
-
-if TYPE_CHECKING:   # the session owns its maps; no import at run time
-    from svs_viz.explorer.session import Session
 
 PANEL_WIDTH = 640            # maps are sent at the input's aspect, at most this wide
 
@@ -97,7 +94,7 @@ def frame_maps(result: FrameResult) -> dict[str, np.ndarray]:
 class MapPanels:
     """The maps of one session: what was rendered (``base``, by panel name) and what is sent."""
 
-    def __init__(self, session: Session):
+    def __init__(self, session: Tab):
         self.session = session
         self.base: dict[str, np.ndarray] = {}
 

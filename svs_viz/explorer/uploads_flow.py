@@ -5,24 +5,21 @@ the server's upload queue with its own bytes; the queued job checks, predicts an
 from __future__ import annotations
 
 import time
-from typing import TYPE_CHECKING
 
 from svs_model.errors import SVSError
 from svs_viz.explorer.callbacks import guarded
 from svs_viz.explorer.notes import domain_notes
 from svs_viz.explorer.state import calibration_camera, lidar_ground_truth
+from svs_viz.explorer.tab import Tab
 from svs_viz.explorer.upload_camera import resolve_upload_camera
 from svs_viz.explorer.uploads import check_right_size, decode_upload, parse_camera_fields
 from svs_viz.frames import Frame
-
-if TYPE_CHECKING:   # the session owns its upload flow; no import at run time
-    from svs_viz.explorer.session import Session
 
 
 class UploadFlow:
     """The upload widgets' callbacks and the queued job of one session."""
 
-    def __init__(self, session: Session):
+    def __init__(self, session: Tab):
         self.session = session
         self.ui = session.ui.upload
 
