@@ -31,8 +31,9 @@ from svs_model.errors import SVSError
 
 Inputs = Annotated[Path, typer.Argument(help="An image, a folder of images, or a KITTI raw drive folder.")]
 Right = Annotated[Path | None, typer.Option(help="Real right view: an image, or a folder matched by file name.")]
-Gt = Annotated[Path | None, typer.Option(help="Ground truth: KITTI 16-bit disparity PNG, PFM disparity, or "
-                                             ".npy depth in metres (a folder for a folder input).")]
+Gt = Annotated[Path | None, typer.Option(help="Ground truth: KITTI 16-bit disparity PNG, PFM disparity, "
+                                             ".npy depth in metres, or a KITTI Velodyne .bin (with --calib; a "
+                                             "KITTI raw drive finds its own) (a folder for a folder input).")]
 DepthCap = Annotated[float, typer.Option(help="Farthest depth (m) in the cloud and the depth colours.")]
 Host = Annotated[str, typer.Option(help="Address to bind (127.0.0.1 = this machine only).")]
 

@@ -185,10 +185,9 @@ class Callbacks:
     @guarded
     def on_measure_toggle(self, _event) -> None:
         s = self.session
-        s.clear_measure()
-        s.ui.measure.measure_md.content = ("click two points (3D view or maps)"
-                                           if s.ui.measure.measure_box.value else
-                                           "turn on *measure*, then click two points")
+        if s.ui.measure.measure_box.value:   # a new measurement; off keeps the last one shown
+            s.clear_measure()
+            s.ui.measure.measure_md.content = "click two points (3D view or maps)"
 
     @guarded
     def on_preset(self, _event) -> None:

@@ -37,8 +37,8 @@ class GroundPlane:
     candidates: int
 
     def text(self) -> str:
-        return (f"ground plane: camera {self.height_m:.2f} m above it, pitch {self.pitch_deg:+.1f} deg, "
-                f"roll {self.roll_deg:+.1f} deg (RANSAC, {100 * self.inlier_share:.0f} % of "
+        return (f"ground plane: camera {self.height_m:.2f} m above, pitch {self.pitch_deg:+.1f}°, "
+                f"roll {self.roll_deg:+.1f}° (RANSAC, {100 * self.inlier_share:.0f} % inliers of "
                 f"{self.candidates:,} points)")
 
 

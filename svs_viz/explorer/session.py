@@ -164,7 +164,7 @@ class Session:
         return lines
 
     def render_status(self) -> None:
-        self.ui.header.status_md.content = "  \n".join(self.status_lines())
+        self.ui.header.status_md.content = " · ".join(self.status_lines())
 
     def camera_source(self) -> tuple[str, str]:
         """(source, detail) of the camera the shown frame used."""
@@ -231,10 +231,9 @@ class Session:
         cam = self.result.frame.camera
         source, _ = self.camera_source()
         self.ui.header.header_md.content = (
-            "**svs: depth from one image** by single view stereo matching (a synthetic right "
-            f"view, then stereo). Shown: **{self.app.frame_name(self.state.frame_key)}** by "
-            f"**{self.method}**, checkpoint **{self.state.model}**; camera fx {cam.fx:.1f} px, "
-            f"baseline {cam.baseline_m:.3f} m ({source}).")
+            f"**svs: depth from one image** (single view stereo matching): "
+            f"**{self.app.frame_name(self.state.frame_key)}** by **{self.method}**, checkpoint "
+            f"**{self.state.model}**; fx {cam.fx:.1f} px, baseline {cam.baseline_m:.3f} m ({source})")
 
     def _draw_frustum(self) -> None:
         cam = self.result.frame.camera
