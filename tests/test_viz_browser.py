@@ -232,3 +232,138 @@ def test_on_page_d1_equals_svs_eval(tmp_path, browser):
         page.context.close()
     finally:
         server.stop()
+
+
+# ---------------------------------------------------------------- issue 27: measure, trust, files
+
+VELO = Path(__file__).resolve().parents[2] / "shared" / "data" / "real" / "kitti_stereo_velodyne" \
+    / "balcilar_0000000001"
+
+
+def _download(page, label: str, tmp_path: Path) -> Path:
+    page.get_by_role("tab", name="Download").first.click()
+    with page.expect_download(timeout=120_000) as d:
+        page.get_by_role("button", name=label).first.click()
+    out = tmp_path / d.value.suggested_filename
+    d.value.save_as(out)
+    return out
+
+
+def _click_map(page, label: str, fx: float, fy: float) -> None:
+    img = page.get_by_text(label, exact=True).first.locator("xpath=following-sibling::*[1]//img")
+    box = img.bounding_box()
+    img.click(position={"x": box["width"] * fx, "y": box["height"] * fy})
+
+
+def test_two_point_distance_equals_the_downloaded_depth_and_intrinsics(served, browser, tmp_path):
+    import json
+
+    page, s = _open(browser, served, 1280, 720)
+    page.get_by_role("tab", name="Measure").first.click()
+    page.get_by_text("measure: the next two clicks").first.click()
+    assert _wait_until(lambda: s.ui.measure.measure_box.value)
+    page.get_by_role("tab", name="Maps").first.click()
+    _click_map(page, "depth", 0.2, 0.5)
+    assert _wait_until(lambda: len(s.measure_pixels) == 1)
+    _click_map(page, "depth", 0.8, 0.7)
+    shown = page.get_by_text(re.compile(r"distance [\d.]+ m between")).first
+    shown.wait_for(timeout=30_000)
+    m = re.search(r"distance ([\d.]+) m between A \((\d+), (\d+)\) at [\d.]+ m and B \((\d+), (\d+)\)",
+                  shown.inner_text())
+    dist, ua, va, ub, vb = float(m[1]), *map(int, m.groups()[1:])
+    depth = np.load(_download(page, "depth (.npy, metres)", tmp_path))
+    cam = json.loads(_download(page, "camera intrinsics (JSON, beside the above)", tmp_path).read_text())
+
+    def point(u, v):
+        z = depth[v, u]
+        return np.array([(u - cam["cx"]) / cam["fx"] * z, (v - cam["cy"]) / cam["fy"] * z, z])
+
+    assert dist == pytest.approx(float(np.linalg.norm(point(ua, va) - point(ub, vb))), abs=0.006)
+    assert dist > 0.5 and abs(ua - 0.2 * 640) <= 8 and abs(ub - 0.8 * 640) <= 8
+    page.context.close()
+
+
+def test_glb_download_reads_in_open3d_with_every_vertex(served, browser, tmp_path):
+    import open3d as o3d
+
+    from svs_viz.export import depth_mesh
+
+    page, s = _open(browser, served)
+    path = _download(page, "mesh of the depth grid (GLB)", tmp_path)
+    mesh = o3d.io.read_triangle_mesh(str(path))
+    res, v = s.result, s.ui.view
+    edge = float(v.edge.value)
+    want = depth_mesh(res.depth_m(SVS), res.frame.camera, res.frame.image, res.disparities[SVS],
+                      res.keep(SVS, edge), float(v.depth_cap.value), edge, res.native_width(SVS))
+    assert len(mesh.vertices) == len(want.vertices) > 1000
+    assert len(mesh.triangles) == len(want.triangles) and mesh.has_vertex_colors()
+    page.context.close()
+
+
+def test_assumed_camera_warning_only_for_an_uncalibrated_upload(served, browser, tmp_path):
+    import json
+
+    from svs_model.io_utils import write_image_rgb
+
+    img = tmp_path / "photo.png"
+    write_image_rgb(img, textured_image(240, 640, seed=21))
+    calib = tmp_path / "camera.json"
+    calib.write_text(json.dumps({"fx": 500.0, "fy": 500.0, "cx": 320.0, "cy": 120.0,
+                                 "baseline_m": 0.3, "width": 640, "height": 240}))
+    page, s = _open(browser, served)
+    page.get_by_role("tab", name="Upload").first.click()
+    _upload(page, s.ui.upload.upload_calib, calib)
+    assert _wait_until(lambda: s.state.calibration is not None)
+    _upload(page, s.ui.upload.upload_image, img)
+    page.get_by_text(re.compile(r"camera: calibration \(from camera\.json\)")).first.wait_for(timeout=90_000)
+    assert page.get_by_text(re.compile("warning: camera assumed")).count() == 0
+    assert page.get_by_text(re.compile(r"fx 500\.0 px, baseline 0\.300 m \(calibration\)")).count() == 1
+    img2 = tmp_path / "photo2.png"     # another file: the same one is not sent twice
+    write_image_rgb(img2, textured_image(240, 640, seed=22))
+    _upload(page, s.ui.upload.upload_image, img2)     # no calibration this time
+    page.get_by_text(re.compile("warning: camera assumed")).first.wait_for(timeout=90_000)
+    assert "(assumed)" in s.ui.header.header_md.content and len(served.uploads.of(s.state.client_id)) == 2
+    assert page.get_by_text(re.compile("your upload's camera")).count() == 0
+    page.context.close()
+
+
+@pytest.mark.skipif(not VELO.is_dir(), reason="needs ../shared/data/real (a KITTI frame with its Velodyne scan)")
+def test_ground_fit_on_a_kitti_frame_agrees_with_the_lidar(tmp_path, browser):
+    """The default checkpoint on a real KITTI frame: the page's ground plane (RANSAC on the
+    predicted cloud) within 10 % in height and 1 degree in pitch of the same fit on the
+    frame's own LiDAR points."""
+    from svs_viz.explorer.cloud import cloud_data
+    from svs_viz.explorer.measure import fit_ground, ground_candidates
+    from svs_viz.explorer.models import ModelChoice as MC
+    from svs_viz.frames import (
+        GROUND_TRUTH,
+        CameraSpec,
+        FrameSource,
+        compute_methods,
+        load_frame,
+        open_pipeline,
+    )
+
+    frame = load_frame(FrameSource(VELO / "image_2.png", VELO / "image_3.png", VELO / "velodyne.bin"),
+                       CameraSpec(calib=VELO / "calib.txt"))
+    res = compute_methods(open_pipeline(None), frame)
+    lidar = cloud_data(res, GROUND_TRUTH, 10**7)
+    ref = fit_ground(ground_candidates(lidar.points, lidar.pixel_index, 1242, 375))
+    assert ref is not None and 1.4 < ref.height_m < 1.9   # KITTI's camera sits 1.65 m up
+    server = start_server("127.0.0.1", _free_port())
+    try:
+        app = ExplorerApp(server, lambda i: frame, ["kitti"], MC("default", open_pipeline(None)),
+                          out_dir=tmp_path, examples=False, can_upload=False,
+                          seed_results={0: res}, camera_spec=CameraSpec(calib=VELO / "calib.txt"))
+        page, s = _open(browser, app, 1280, 720)
+        status = page.get_by_text(re.compile(r"ground plane: camera [\d.]+ m above")).first
+        status.wait_for(timeout=60_000)
+        m = re.search(r"camera ([\d.]+) m above, pitch ([+-][\d.]+)°.*?(\d+) % inliers", status.inner_text())
+        height, pitch, share = float(m[1]), float(m[2]), int(m[3])
+        assert abs(height - ref.height_m) <= 0.10 * ref.height_m, (height, ref)
+        assert abs(pitch - ref.pitch_deg) <= 1.0, (pitch, ref)
+        assert 20 <= share <= 100
+        assert page.get_by_text(re.compile("warning: camera assumed")).count() == 0
+        page.context.close()
+    finally:
+        server.stop()
