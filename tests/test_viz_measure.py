@@ -143,7 +143,7 @@ def test_rerun_with_a_preset_takes_the_new_camera(session):
     ratio = s.result.depth_m(SVS) / before   # the fake's disparity ignores the camera
     np.testing.assert_allclose(ratio[np.isfinite(ratio)], 2 * s.result.frame.camera.baseline_m
                                / s.app.frame(s.state.frame_key).camera.baseline_m, rtol=1e-5)
-    assert "camera: preset (custom fx" in s.ui.header.status_md.content
+    assert "camera: flags (Camera tab, custom fx" in s.ui.header.status_md.content
     s.ui.camera.preset.value = "the frame's camera"
     s.callbacks.on_rerun_camera(None)
     assert s.result.frame.camera.fx == pytest.approx(fx0)
@@ -225,8 +225,8 @@ def test_exif_focal_length_is_the_upload_camera(session):
     Image.fromarray(textured_image(240, 640, 3)).save(buf, "JPEG", exif=exif)
     session.uploads.add_upload("phone.jpg", buf.getvalue())
     cam = session.result.frame.camera
-    assert cam.fx == pytest.approx(640 * 28 / 36)
-    assert "camera: exif (EXIF focal length 28 mm" in session.ui.header.status_md.content
+    assert cam.fx == pytest.approx(28 * math.hypot(640, 240) / math.hypot(36, 24))   # 35 mm diagonal
+    assert "camera: exif (EXIF 28 mm (35 mm equiv.)" in session.ui.header.status_md.content
     session.app.clear_uploads(session.state.client_id)
 
 

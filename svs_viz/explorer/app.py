@@ -218,17 +218,14 @@ class ExplorerApp:
 
     def camera_source(self, key: str) -> tuple[str, str]:
         """(source, detail) of frame ``key``'s camera: calibration, flags, exif or assumed
-        (svs_model's resolver's names), and what it was."""
+        (``svs_model.camera.resolve_camera``'s names), and what it was."""
         kind = key.partition(":")[0]
         if kind == "example":
             return "calibration", "the rendered scene's own camera"
         if kind == "upload":
             upload = self.uploads.get(key)
             return upload.camera_source if upload is not None else ("assumed", "removed upload")
-        if self.camera_spec.calib is not None:
-            return "calibration", f"from {self.camera_spec.calib.name}"
-        if self.camera_spec.explicit:
-            return "flags", "from --fx / --baseline"
-        if self.defaulted_camera:
+        r = self.frame(key).camera_resolution
+        if r.source == "calibration" and self.defaulted_camera and self.frame(key).resolved_camera is None:
             return "assumed", "no calibration: KITTI's camera scaled to the image"
-        return "calibration", "the frame's own calibration"
+        return r.source, r.detail

@@ -24,24 +24,6 @@ DOWNLOADS = {
     "bev_view": "bird's-eye view (PNG)",
     "prob_npz": "probability volume (.npz)",
 }
-INTRINSICS_KEYS = ("fx", "fy", "cx", "cy", "baseline_m", "width", "height", "source", "detail")
-
-
-def intrinsics_dict(camera, source: str, detail: str) -> dict:
-    """The intrinsics JSON's content: fx, fy, cx, cy (px), baseline_m (m), width, height
-    (px) and where they came from (source: calibration | flags | exif | assumed | preset)."""
-    return {**camera.to_dict(), "source": source, "detail": detail}
-
-
-def write_intrinsics(path: Path, camera, source: str, detail: str) -> Path:
-    """Write the intrinsics JSON atomically (``intrinsics_dict``)."""
-    import json
-
-    from svs_model.io_utils import atomic_path
-
-    with atomic_path(path) as tmp:
-        tmp.write_text(json.dumps(intrinsics_dict(camera, source, detail), indent=1) + "\n")
-    return path
 
 
 def depth_png_mm(depth_m: np.ndarray) -> np.ndarray:
@@ -83,8 +65,10 @@ def make_download(kind: str, folder: Path, slug: str, frame_name: str, result: F
         path = folder / f"{slug}_depth_m.npy"
         save_npy(path, res.depth_m(method).astype(np.float32))
     elif kind == "intrinsics":
-        path = write_intrinsics(folder / f"{frame_name}_intrinsics.json", res.frame.camera,
-                                *camera_source)
+        from svs_model.camera import ResolvedCamera, write_intrinsics_json
+
+        path = write_intrinsics_json(folder / f"{frame_name}_intrinsics.json",
+                                     ResolvedCamera(res.frame.camera, *camera_source))
     elif kind in ("depth_colour", "disparity_colour"):
         path = folder / f"{slug}_{kind.split('_')[0]}_colour.png"
         _write_rgb(path, colour_map_png(res, method, kind.split("_")[0], depth_cap_m))

@@ -170,7 +170,8 @@ class Session:
         """(source, detail) of the camera the shown frame used."""
         if self.camera_override is not None:
             c = self.camera_override
-            return "preset", f"{self.ui.camera.preset.value}: fx {c.fx:.1f} px, baseline {c.baseline_m:.3f} m"
+            return "flags", (f"Camera tab, {self.ui.camera.preset.value}: fx {c.fx:.1f} px, baseline "
+                             f"{c.baseline_m:.3f} m")
         return self.app.camera_source(self.state.frame_key)
 
     def notes(self) -> list[str]:
@@ -607,8 +608,13 @@ class Session:
         with self.lock:
             slug = self.method.split(" ")[0].lower()
             name = self.app.frame_name(self.state.frame_key)
+            from svs_model.camera import ResolvedCamera, intrinsics_path, write_intrinsics_json
+
             path = self.app.out_dir / f"{name}_{slug}_cap{self.ui.view.depth_cap.value:g}m.ply"
-            return write_cloud(path, self.current_cloud())
+            write_cloud(path, self.current_cloud())
+            write_intrinsics_json(intrinsics_path(path), ResolvedCamera(self.result.frame.camera,
+                                                                         *self.camera_source()))
+            return path
 
     def close(self) -> None:
         """The tab closed: forget its results (the server's cache drops what only it used)."""
