@@ -225,6 +225,8 @@ class ExplorerApp:
         if kind == "upload":
             upload = self.uploads.get(key)
             return upload.camera_source if upload is not None else ("assumed", "removed upload")
+        if kind != "cli":
+            return "assumed", "no frame"
         r = self.frame(key).camera_resolution
         if r.source == "calibration" and self.defaulted_camera and self.frame(key).resolved_camera is None:
             return "assumed", "no calibration: KITTI's camera scaled to the image"

@@ -147,8 +147,10 @@ class Session:
     def status_lines(self) -> list[str]:
         """The status line's parts: the last action, the camera (a warning when assumed),
         the notes on the frame (far from the training data), the ground plane, the measure."""
-        source, detail = self.camera_source()
         lines = [self.activity] if self.activity else []
+        if not self.state.frame_key:   # the first frame is being loaded
+            return lines
+        source, detail = self.camera_source()
         if source == "assumed":
             lines.append(f"**warning: camera assumed** ({detail}): depth in metres is only right "
                          "for such a camera; give a calibration or fx (Camera or Upload tab)")
