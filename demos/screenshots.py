@@ -108,10 +108,10 @@ def main(out: Annotated[Path, typer.Option()] = Path("docs/images"),
             while not app.sessions:
                 time.sleep(0.2)
             s = next(iter(app.sessions.values()))
-            if s.visible_points == 0 and "ground truth" in s.method.options:
+            if s.visible_points == 0 and "ground truth" in s.ui.frame.method.options:
                 print("note: the SVS cloud is empty (untrained weights?); showing the ground-truth cloud")
-                s.method.value = "ground truth"
-            s.depth_cap.value = 50.0
+                s.ui.frame.method.value = "ground truth"
+            s.ui.view.depth_cap.value = 50.0
             h, w = res[0].frame.image.shape[:2]
             s.select_pixel(int(w * 0.6), int(h * 0.75))
             s.set_view("home")
@@ -121,6 +121,15 @@ def main(out: Annotated[Path, typer.Option()] = Path("docs/images"),
                 close.nth(i).click()
             page.wait_for_timeout(1000)
             save_small_png(page.screenshot(timeout=180_000), out / "viser_explorer.png")
+            # the measure tool and the geometry views, at 1280x720
+            page.set_viewport_size({"width": 1280, "height": 720})
+            s.ui.measure.measure_box.value = True
+            s.select_pixel(int(w * 0.45), int(h * 0.8))
+            s.select_pixel(int(w * 0.7), int(h * 0.6))
+            page.get_by_role("tab", name="Measure").first.click()
+            page.get_by_role("tab", name="Geometry").first.click()
+            page.wait_for_timeout(6000)
+            save_small_png(page.screenshot(timeout=180_000), out / "viser_explorer_measure.png")
             page = browser.new_page(viewport={"width": 1400, "height": 860})
             page.goto(f"http://127.0.0.1:{web_port}/?url=rerun%2Bhttp%3A%2F%2F127.0.0.1%3A{grpc_port}%2Fproxy")
             page.wait_for_timeout(25_000)   # wasm viewer download + compile + data

@@ -109,6 +109,20 @@ def test_layout_title_and_3d_view_width(served, browser):
         page.get_by_text("checkpoint fake-a").first.wait_for(timeout=20_000)
         box = page.locator("canvas").first.bounding_box()
         assert box is not None and box["width"] >= 0.55 * width, (width, box)
+        if height == 720:   # the scores' first row shows without scrolling
+            s = served.sessions[max(served.sessions)]
+            row = page.get_by_text("no ground truth for this frame").first \
+                if not s.scores else page.locator("tr", has_text="SVS").first
+            row.wait_for(timeout=20_000)
+            b = row.bounding_box()
+            assert b["y"] + b["height"] <= height
+            hit = page.evaluate("([x, y]) => document.elementFromPoint(x, y).closest('tr, p')?.innerText",
+                                [b["x"] + b["width"] / 2, b["y"] + b["height"] / 2])
+            assert hit and ("SVS" in hit or "no ground truth" in hit), hit
+            # framing after load: the tab's camera looks at the cloud's centre
+            client = served.server.get_clients()[s.state.client_id]
+            cam, want = client.camera, np.asarray(s.view_pose[1])
+            assert _wait_until(lambda c=cam, w=want: np.allclose(c.look_at, w, atol=0.05), 20), (cam.look_at, want)
         page.context.close()
 
 

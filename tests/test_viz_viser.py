@@ -350,3 +350,10 @@ def test_compare_wipe_moves(app):
     b = app.ui.maps.compare_image.image.copy()
     assert a.shape == (H, W, 3) and not np.array_equal(a, b)
     np.testing.assert_array_equal(b[:, : int(0.8 * W) - 1], app.maps.base["input"][:, : int(0.8 * W) - 1])
+
+
+def test_front_view_hides_the_frustum_photo(app):
+    app.set_view("front")
+    assert app.handles.frustum.visible is False
+    app.set_view("home")
+    assert app.handles.frustum.visible is True
