@@ -89,7 +89,7 @@ def _open(browser, app, width: int = 1600, height: int = 1000):
     before = set(app.sessions)
     context = browser.new_context(viewport={"width": width, "height": height}, accept_downloads=True)
     page = context.new_page()
-    page.goto(f"http://127.0.0.1:{app.server.get_port()}/")
+    page.goto(f"http://127.0.0.1:{app.server.get_port()}/", timeout=180_000)   # a loaded 2-core machine
     page.get_by_role("slider").first.wait_for(timeout=180_000)   # a loaded 2-core machine
     assert _wait_until(lambda: set(app.sessions) - before, 60)
     session = app.sessions[next(iter(set(app.sessions) - before))]

@@ -382,3 +382,26 @@ def test_rerun_log_has_a_ground_truth_entity(tmp_path):
             n_points += len(rb.column(col).to_pylist()[0])
     gt = res[0].depth_m(GROUND_TRUTH)
     assert n_points == int((np.isfinite(gt) & (gt <= 80.0)).sum()) > 0
+
+
+def test_an_indoor_scene_gets_a_note_and_no_ground_grid(session):
+    from svs_viz.explorer.notes import indoor_note
+
+    assert indoor_note(np.full((50, 50), 30.0)) is None
+    note = indoor_note(np.linspace(1, 6, 2500).reshape(50, 50))
+    assert note is not None and "looks indoor" in note
+    s = session
+    s.show_frame(s.frame_keys[0])
+    assert s.handles.grid is not None or s.ground is None
+    res = s.result
+    saved = res.disparities[SVS]
+    res.disparities[SVS] = saved * 40.0   # everything within a few metres
+    try:
+        s._clouds.clear()
+        s.update_method()
+        assert s.ground is None and s.handles.grid is None
+        assert "looks indoor" in s.ui.header.status_md.content
+    finally:
+        res.disparities[SVS] = saved
+        s._clouds.clear()
+        s.update_method()
