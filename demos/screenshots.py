@@ -10,6 +10,7 @@ networks are not importable). Each PNG is downscaled until it is under 300 KB.
 
 from __future__ import annotations
 
+import contextlib
 import socket
 import sys
 import tempfile
@@ -118,7 +119,9 @@ def main(out: Annotated[Path, typer.Option()] = Path("docs/images"),
             page.wait_for_timeout(8000)
             close = page.locator(".mantine-Notification-closeButton")   # "software WebGL" toast
             for i in range(close.count()):
-                close.nth(i).click()
+                # a loaded machine may not settle the toast's animation: the shot is still taken
+                with contextlib.suppress(Exception):
+                    close.nth(i).click(force=True, timeout=10_000)
             page.wait_for_timeout(1000)
             save_small_png(page.screenshot(timeout=180_000), out / "viser_explorer.png")
             # the measure tool and the geometry views, at 1280x720
