@@ -124,15 +124,6 @@ def main(out: Annotated[Path, typer.Option()] = Path("docs/images"),
                     close.nth(i).click(force=True, timeout=10_000)
             page.wait_for_timeout(1000)
             save_small_png(page.screenshot(timeout=180_000), out / "viser_explorer.png")
-            # the measure tool and the geometry views, at 1280x720
-            page.set_viewport_size({"width": 1280, "height": 720})
-            s.ui.measure.measure_box.value = True
-            s.select_pixel(int(w * 0.45), int(h * 0.8))
-            s.select_pixel(int(w * 0.7), int(h * 0.6))
-            page.get_by_role("tab", name="Measure").first.click()
-            page.get_by_role("tab", name="Geometry").first.click()
-            page.wait_for_timeout(6000)
-            save_small_png(page.screenshot(timeout=180_000), out / "viser_explorer_measure.png")
             page = browser.new_page(viewport={"width": 1400, "height": 860})
             page.goto(f"http://127.0.0.1:{web_port}/?url=rerun%2Bhttp%3A%2F%2F127.0.0.1%3A{grpc_port}%2Fproxy")
             page.wait_for_timeout(25_000)   # wasm viewer download + compile + data
