@@ -10,6 +10,7 @@ networks are not importable). Each PNG is downscaled until it is under 300 KB.
 
 from __future__ import annotations
 
+import contextlib
 import socket
 import sys
 import tempfile
@@ -108,17 +109,19 @@ def main(out: Annotated[Path, typer.Option()] = Path("docs/images"),
             while not app.sessions:
                 time.sleep(0.2)
             s = next(iter(app.sessions.values()))
-            if s.visible_points == 0 and "ground truth" in s.method.options:
+            if s.visible_points == 0 and "ground truth" in s.ui.frame.method.options:
                 print("note: the SVS cloud is empty (untrained weights?); showing the ground-truth cloud")
-                s.method.value = "ground truth"
-            s.depth_cap.value = 50.0
+                s.ui.frame.method.value = "ground truth"
+            s.ui.view.depth_cap.value = 50.0
             h, w = res[0].frame.image.shape[:2]
             s.select_pixel(int(w * 0.6), int(h * 0.75))
             s.set_view("home")
             page.wait_for_timeout(8000)
             close = page.locator(".mantine-Notification-closeButton")   # "software WebGL" toast
             for i in range(close.count()):
-                close.nth(i).click()
+                # a loaded machine may not settle the toast's animation: the shot is still taken
+                with contextlib.suppress(Exception):
+                    close.nth(i).click(force=True, timeout=10_000)
             page.wait_for_timeout(1000)
             save_small_png(page.screenshot(timeout=180_000), out / "viser_explorer.png")
             page = browser.new_page(viewport={"width": 1400, "height": 860})

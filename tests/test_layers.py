@@ -18,10 +18,6 @@ PACKAGES = ("svs_model", "svs_viz")
 DEPRECATED = {"svs_viz.viser_app": "svs_viz.explorer",
               "svs_model.train.proxy_labels": "svs_model.data.proxy_labels",
               "svs_model.train.teacher_labels": "svs_model.data.teacher_labels"}
-# The explorer's one-object-over-five-files Session (app -> session -> uploads_flow -> app)
-# is being made composed parts on its own branch (issue 26, item 4, first bullet); the
-# circle is allowed here until that lands, and only inside svs_viz.explorer.
-KNOWN_CIRCLE_PACKAGE = "svs_viz.explorer"
 
 
 def _module_name(path: Path) -> str:
@@ -107,8 +103,7 @@ def test_the_reader_sees_imports():
 
 
 def test_no_circle_of_imports():
-    circles = [c for c in _circles(GRAPH)
-               if not all(m.startswith(KNOWN_CIRCLE_PACKAGE + ".") for m in c)]
+    circles = _circles(GRAPH)
     assert not circles, f"import circles: {circles}"
 
 

@@ -151,8 +151,8 @@ def check_teacher_labels(pairs: list, teacher: Path, what: str = "training pairs
     pairs have one: each map's header (``check_teacher_file``), and a sample of up to
     ``TEACHER_SAMPLE`` left maps decoded, which must not all be empty. SVSError when the
     folder labels none of the pairs (the stage would silently train on SGBM proxies)."""
-    from svs_model.io_utils import check_image_file, read_kitti_disparity
     from svs_model.data.teacher_labels import teacher_files
+    from svs_model.io_utils import check_image_file, read_kitti_disparity
 
     labelled = []
     for p in pairs:
