@@ -10,8 +10,11 @@ from svs_model.errors import SVSError
 # adapted to real photos, chosen on held-out real pairs (README, "Real photos": the best of
 # the shipped checkpoints on the held-out KITTI-rig pairs, and on the worse of the two sets).
 # SVS-Synth scenes (svs demo, svs reproduce) keep the synth-trained one.
-DEFAULT_CHECKPOINT = "mobile-real-e2e"
+DEFAULT_CHECKPOINT = "mobile2-e2e"
 SYNTH_CHECKPOINT = "tiny-e2e"
+# A run that names only a preset takes that preset's shipped end-to-end checkpoint, the first
+# of these whose preset it is (``pipeline.default_checkpoint``).
+PRESET_DEFAULT_CHECKPOINTS = (DEFAULT_CHECKPOINT, "mobile-real-e2e", SYNTH_CHECKPOINT)
 
 
 @dataclass(frozen=True)

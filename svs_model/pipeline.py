@@ -41,7 +41,7 @@ from svs_model.checkpoint import (
     load_checkpoint,
     load_parts_from,
 )
-from svs_model.config import DEFAULT_CHECKPOINT, SYNTH_CHECKPOINT, SVSConfig, get_preset
+from svs_model.config import DEFAULT_CHECKPOINT, PRESET_DEFAULT_CHECKPOINTS, SVSConfig, get_preset
 from svs_model.errors import SVSError
 from svs_model.geometry import disparity_to_depth, resize_rgb
 from svs_model.modes import MODE_PARTS, MODES
@@ -325,8 +325,9 @@ def require_parts(mode: str, checkpoint: str | None, vsn_from: str | None = None
 
 def default_checkpoint(preset: str | None) -> str | None:
     """The shipped checkpoint a run without one uses: ``DEFAULT_CHECKPOINT`` for no preset or
-    its own; for the ``tiny`` preset the synth-trained ``SYNTH_CHECKPOINT``; else None."""
-    for name in (DEFAULT_CHECKPOINT, SYNTH_CHECKPOINT):
+    its own; for another preset its end-to-end checkpoint in ``PRESET_DEFAULT_CHECKPOINTS``
+    (``mobile``: mobile-real-e2e, ``tiny``: the synth-trained ``SYNTH_CHECKPOINT``); else None."""
+    for name in PRESET_DEFAULT_CHECKPOINTS:
         if (SHIPPED_DIR / name / "config.json").is_file() and preset in (None, checkpoint_preset(name)):
             return name
     return None

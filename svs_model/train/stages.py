@@ -435,7 +435,9 @@ def _run_stage(run: StageRun, info: DistInfo | None = None) -> Path:
                       "num_disparities": cfg.vsn.num_disparities},
             "recipe": r.to_dict(), "seed": run.seed, "world_size": info.world_size,
             "device": info.device.type, "amp": run.amp, "final_loss": result.last_loss,
-            "vsn_from": run.vsn_from, "smn_from": run.smn_from, "name": r.name,
+            # a start checkpoint by its folder name, never a machine path (initial_weights has its hash)
+            "vsn_from": run.vsn_from and Path(run.vsn_from).name,
+            "smn_from": run.smn_from and Path(run.smn_from).name, "name": r.name,
             "initial_weights": {
                 "vsn": weights_record(run.vsn_from) or ({"imagenet": weights_record(run.imagenet)}
                                                         if r.stage == "vsn" and r.imagenet_init else None),
