@@ -49,7 +49,7 @@ def main() -> None:
     width = max(r.shape[1] for r in rows)
     rows = [np.pad(r, ((0, 0), (0, width - r.shape[1]), (0, 0)), constant_values=255) for r in rows]
     grid = np.vstack(rows)
-    scale = min(1.0, 1600 / grid.shape[1])
+    scale = min(1.0, 1200 / grid.shape[1])
     grid = cv2.resize(grid, (int(grid.shape[1] * scale), int(grid.shape[0] * scale)), interpolation=cv2.INTER_AREA)
     args.out.parent.mkdir(parents=True, exist_ok=True)
     cv2.imwrite(str(args.out), grid[..., ::-1])
