@@ -53,7 +53,9 @@ def test_shipped_checkpoints_keep_the_layers_they_were_trained_with(name):
         (True, True, False)
     assert not model.cfg.vsn.deconv_bias
     assert all(m.bias is None for m in [*model.vsn.branch_up, model.vsn.head_up])
-    if "smn" in info["parts"]:
+    # the hand-written forward below is DispNetC's conv1 / conv2 tower (mobile2's MobileNetV2
+    # features and matching hint are tested in tests/test_real3.py)
+    if "smn" in info["parts"] and model.cfg.smn.features == "dispnet":
         g = torch.Generator().manual_seed(0)
         w, h = model.cfg.smn_size_wh
         left, right = torch.rand(1, 3, h, w, generator=g), torch.rand(1, 3, h, w, generator=g)
