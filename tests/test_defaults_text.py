@@ -15,7 +15,7 @@ from svs_model.cli.main import app
 from svs_model.config import DEFAULT_CHECKPOINT, SYNTH_CHECKPOINT
 
 REPO = Path(__file__).resolve().parents[1]
-NAME = r"`((?:tiny|mobile|small|paper)-[a-z0-9-]+)`"
+NAME = r"`((?:tiny|mobile2?|small|paper)-[a-z0-9-]+)`"
 # phrases that call a checkpoint the default
 DEFAULT_PHRASES = (NAME + r",? (?:is )?the default", r"the default " + NAME, r"\(default " + NAME,
                    r"^\| " + NAME + r" \|.*\*\*the default\*\*")
@@ -57,7 +57,7 @@ def test_help_names_the_default_the_command_uses(command):
     assert param.default == (None if command == "eval" else want)
     assert f"(default {want};" in param.help, param.help
     # no other checkpoint is called a default anywhere in the text
-    assert set(re.findall(r"default[: ]+((?:tiny|mobile|small|paper)-[a-z0-9-]+)", param.help)) == {want}, param.help
+    assert set(re.findall(r"default[: ]+((?:tiny|mobile2?|small|paper)-[a-z0-9-]+)", param.help)) == {want}, param.help
     # every other shipped checkpoint is offered
     shipped = sorted(p.name for p in (REPO / "svs_model" / "weights").iterdir() if (p / "config.json").is_file())
     assert all(n in param.help for n in shipped)
