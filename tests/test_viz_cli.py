@@ -187,10 +187,11 @@ def test_view_stops_on_signals_and_removes_its_temp_folder(tmp_path, folder, fak
     scratch.mkdir()
     monkeypatch.setattr(tempfile, "tempdir", str(scratch))
     done = threading.Event()
+    before = signal.getsignal(signal.SIGTERM)  # whatever an earlier test or library left
 
     def send_when_serving():   # once serve_forever has its handlers, never before
         while not done.wait(0.1):
-            if signal.getsignal(signal.SIGTERM) not in (signal.SIG_DFL, None):
+            if signal.getsignal(signal.SIGTERM) not in (before, None):
                 os.kill(os.getpid(), getattr(signal, signum))
                 return
 
