@@ -229,10 +229,11 @@ def print_targets(times: dict[str, tuple[float, float]], sw: int, sh: int) -> No
 
     frame = f"{FRAME_WH[0]}x{FRAME_WH[1]}"
     sgbm, eval_sgbm = times[f"OpenCV StereoSGBM {sw}x{sh}"][0], times[f"svs eval's SGBM on the {frame} frame"][0]
-    mobile = fastest(f"mobile pipeline ({sw}x{sh} in)")
-    if mobile is not None:  # issue 19: the real-photo default within 2x SGBM at 640x192
-        print(f"\nissue 19: {mobile[0]} = {mobile[1] / sgbm:.2f} x SGBM {sw}x{sh} (target <= 2.00): "
-              f"{'met' if mobile[1] <= 2 * sgbm else 'missed'}")
+    for preset in ("mobile", "mobile2"):  # issues 19 / 25: the real-photo default within 2x SGBM at 640x192
+        mobile = fastest(f"{preset} pipeline ({sw}x{sh} in)")
+        if mobile is not None:
+            print(f"\n{preset}: {mobile[0]} = {mobile[1] / sgbm:.2f} x SGBM {sw}x{sh} (target <= 2.00): "
+                  f"{'met' if mobile[1] <= 2 * sgbm else 'missed'}")
     print("\ntargets (issue 14; the fastest row of each kind):")
     checks = [
         (fastest(f"tiny pipeline ({sw}x{sh} in)"), sgbm, 0.5, f"x SGBM {sw}x{sh}"),
