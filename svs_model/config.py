@@ -169,6 +169,9 @@ LEGACY_FIELDS: dict[str, dict[str, object]] = {
 
 _TINY_VSN = VSNConfig(width=320, height=96, num_disparities=33, vgg_channels=(8, 16, 32, 48, 64),
                       branch_channels=12, top="conv", fc_channels=0)
+# tiny's sizes with MobileNetV2 1.0 as the encoder and 32-channel branches (mobile, mobile2)
+_MOBILE_VSN = VSNConfig(width=320, height=96, num_disparities=33, branch_channels=32, top="conv", fc_channels=0,
+                        encoder="mobilenet_v2")
 _TINY_SMN = SMNConfig(encoder_channels=(8, 16, 32, 48, 64, 96), redir_channels=8,
                       decoder_channels=(48, 32, 24, 16, 8, 4), max_displacement=20)
 
@@ -192,18 +195,16 @@ PRESETS: dict[str, SVSConfig] = {
     # canonical camera for training and inference.
     "mobile": SVSConfig(
         preset="mobile",
-        vsn=VSNConfig(width=320, height=96, num_disparities=33, branch_channels=32, top="conv", fc_channels=0,
-                      encoder="mobilenet_v2"),
+        vsn=_MOBILE_VSN,
         smn=_TINY_SMN,
         canonical=True,
     ),
-    # Real photos, take 3: mobile's VSN; a stereo network that matches: ImageNet MobileNetV2
+    # Real photos, take 3 (the default): mobile's VSN; a stereo network that matches: ImageNet MobileNetV2
     # features before the 1D correlation (0..24 at 1/4, 96 px of 640), the correlation's
     # soft-argmin as an explicit hint, wider levels (docs/method.md, "Deviations").
     "mobile2": SVSConfig(
         preset="mobile2",
-        vsn=VSNConfig(width=320, height=96, num_disparities=33, branch_channels=32, top="conv", fc_channels=0,
-                      encoder="mobilenet_v2"),
+        vsn=_MOBILE_VSN,
         smn=SMNConfig(encoder_channels=(16, 32, 48, 64, 96, 128), redir_channels=16,
                       decoder_channels=(96, 64, 48, 32, 16, 8), max_displacement=24, symmetric=False,
                       features="mobilenet_v2", match_hint=True),
