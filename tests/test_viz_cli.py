@@ -188,6 +188,9 @@ def test_view_stops_on_signals_and_removes_its_temp_folder(tmp_path, folder, fak
     monkeypatch.setattr(tempfile, "tempdir", str(scratch))
     done = threading.Event()
     before = signal.getsignal(signal.SIGTERM)  # whatever an earlier test or library left
+    sigint = signal.getsignal(signal.SIGINT)
+    if sigint is signal.SIG_IGN:  # a shell's background job starts with SIGINT ignored, a terminal's not
+        signal.signal(signal.SIGINT, signal.default_int_handler)
 
     def send_when_serving():   # once serve_forever has its handlers, never before
         while not done.wait(0.1):
@@ -202,6 +205,7 @@ def test_view_stops_on_signals_and_removes_its_temp_folder(tmp_path, folder, fak
                                      "--out", str(tmp_path / "out")])
     finally:
         done.set()
+        signal.signal(signal.SIGINT, sigint)
     assert result.exit_code == 0, (result.output, result.exception)
     assert "http://127.0.0.1" in result.output
     assert not list(scratch.glob("svs-view-*"))   # nothing left behind
