@@ -481,7 +481,7 @@ def test_three_stages_chain_into_loadable_checkpoints(tmp_path, fake_synth):
     assert info["step"] == 1 and info["preset"] == "tiny" and info["training_data"]["data"] == "synth-driving"
     assert {"epe_px", "d1_all_pct", "vsn_psnr_db"} <= set(info["metrics"])
     assert info["sizes"] == {"vsn_wh": [320, 96], "smn_wh": [640, 192], "num_disparities": 33}
-    assert info["wall_time_s"] >= 0 and info["vsn_from"] == str(vsn_ckpt)
+    assert info["wall_time_s"] >= 0 and info["vsn_from"] == vsn_ckpt.name  # by name, no machine path
     vsn_info = json.loads((vsn_ckpt / "config.json").read_text())
     assert vsn_info["stage"] == "vsn" and "vsn_psnr_db" in vsn_info["metrics"]
     # e2e starts from the stage-1 weights: the VSN moved by one small step only

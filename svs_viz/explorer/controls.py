@@ -11,6 +11,7 @@ from dataclasses import dataclass
 import numpy as np
 import viser
 
+from svs_model.camera import KITTI_BASELINE_M, KITTI_FX
 from svs_viz.clean import DEFAULT_EDGE_PX_PER_PX
 from svs_viz.explorer.camera_presets import PRESETS
 from svs_viz.explorer.cloud import VIEWS
@@ -215,8 +216,8 @@ def build_controls(gui, example_labels: list[str], model_names: list[str], model
             gui.add_markdown(""),
             gui.add_dropdown("preset", tuple(PRESETS), initial_value=next(iter(PRESETS))),
             gui.add_number("horizontal field of view (deg)", 81.0, min=1.0, max=179.0, step=0.1),
-            gui.add_number("fx (px)", 721.5, min=0.01, max=1e7, step=0.1),
-            gui.add_number("baseline (m)", 0.54, min=1e-6, max=1e6, step=0.001),
+            gui.add_number("fx (px)", round(KITTI_FX, 1), min=0.01, max=1e7, step=0.1),
+            gui.add_number("baseline (m)", round(KITTI_BASELINE_M, 3), min=1e-6, max=1e6, step=0.001),
             gui.add_button("re-run this frame with this camera", color="blue"))
     upload = None
     if can_upload:
