@@ -37,4 +37,5 @@ def test_two_process_gloo_replicas_stay_identical(tmp_path):
     info = json.loads((tmp_path / "out" / "tiny-smn" / "config.json").read_text())
     assert info["world_size"] == 2 and info["step"] == 3
     # rank 0 alone wrote the state: one checkpoint folder, no per-rank copies
-    assert sorted(p.name for p in (tmp_path / "out").iterdir()) == ["history.json", "last", "tiny-smn"]
+    # rank 0 writes everything (the lock against a second training in the folder included)
+    assert sorted(p.name for p in (tmp_path / "out").iterdir()) == [".train.lock", "history.json", "last", "tiny-smn"]
