@@ -201,7 +201,9 @@ def test_svs_log_serve_cli_serves_the_web_viewer_and_stops_on_signals(tmp_path, 
     tmp.mkdir()
     proc = subprocess.Popen([str(svs), "log", str(image), "--serve", "--web-port", str(web_port),
                              "--grpc-port", str(grpc_port)], env={**os.environ, "TMPDIR": str(tmp)},
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            # as from a terminal: a shell's background job would pass SIGINT ignored
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     try:
         page, deadline = None, time.time() + 90
         while page is None and time.time() < deadline and proc.poll() is None:
