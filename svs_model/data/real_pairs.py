@@ -188,9 +188,10 @@ class FrameRange:
         return cls(m.group(1).strip("/"), int(m.group(2)), int(m.group(3)))
 
     def applies_to(self, sequence: str) -> bool:
+        """Whether ``sequence`` (``<root name>/<folder>``) ends with the range's folder path,
+        or lies under it."""
         parts, want = sequence.split("/"), self.sequence.split("/")
-        return parts[-len(want):] == want or sequence.startswith(self.sequence + "/") or \
-            ("/".join(parts[1:]) + "/").startswith(self.sequence + "/")
+        return parts[-len(want):] == want or sequence.startswith(self.sequence + "/")
 
     def holds(self, left: Path) -> bool:
         m = re.search(r"(\d+)", left.stem)

@@ -154,8 +154,9 @@ class DispFullNet(nn.Module):
         if self.cfg.match_hint:
             hint = self.match_hint(raw_corr)
             # the hint is an input: its gradient reaches the features through its own loss only
-            parts.append(hint.detach().to(dtype))
-            conv2_l = torch.cat([conv2_l, hint.detach().to(dtype)], 1)
+            hint_in = hint.detach().to(dtype)
+            parts.append(hint_in)
+            conv2_l = torch.cat([conv2_l, hint_in], 1)
         x = torch.cat(parts, 1)
         conv3_1 = self.conv3_1(self.conv3(x))
         conv4_1 = self.conv4_1(self.conv4(conv3_1))
